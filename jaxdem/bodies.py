@@ -43,11 +43,14 @@ Melon flesh (a 10 mm cube, rho = 995.8 kg/m^3)
   breaks into pieces at 8 m/s (tests/test_bodies_factory.py); in a single-sphere contact the
   bonds fail by bending (sigma = M R_b / I), so a cube is weaker against a point load at an edge
   than against a face-wide one. Both strengths are parameters, to be calibrated.
-* Bond damping ratio zeta = -beta(e_ff) = 0.59 from the flesh-flesh restitution 0.1 (Table 3),
-  the same rule the contacts use: the tissue is as lossy inside a cube as between cubes. The
-  price is the time step: bonded cubes need dt <~ 1.2e-5 s (bonds.critical_time_step; 2.2e-5 s
-  without damping), against 5.3e-5 s for the contacts alone. For heaps, where no bond breaks,
-  ``factory.mixture(..., flesh_rigid=True)`` makes the cubes rigid clumps instead.
+* Bond damping ratio zeta = 0.1 (``FLESH_BOND_DAMPING``, an assumption like the strength): the
+  paper gives no internal dissipation of the tissue, and EDEM's bonds carry none; a light dashpot
+  makes a cube's internal ringing after an impact decay within ~0.2 ms (1 / (zeta omega_max))
+  instead of never. Taking the contacts' rule zeta = -beta(e_ff) = 0.59 (flesh-flesh restitution
+  0.1) would over-damp the rotational modes (the shear dashpot acts through the lever arms) and
+  the exact stability limit (bonds.critical_time_step) falls to 8.4e-6 s, against 2.6e-5 s at
+  zeta = 0.1 and 3.6e-5 s undamped; the contacts alone allow 5.3e-5 s. For heaps, where no bond
+  breaks, ``factory.mixture(..., flesh_rigid=True)`` makes the cubes rigid clumps instead.
 """
 from __future__ import annotations
 
@@ -55,7 +58,7 @@ import dataclasses
 
 import numpy as np
 
-from .bonds import damping_ratio_from_restitution, flesh_bond_values
+from .bonds import flesh_bond_values
 from .clumps import ellipsoid_mass_properties, mass_properties, principal_frame
 from .errors import ConfigError
 
@@ -66,6 +69,7 @@ FLESH_RADIUS = 2e-3  # m, radius multiplier uniform(0.8, 1.2)
 FLESH_YOUNGS, FLESH_SHEAR = 4.57e6, 1.55e6  # Pa (Table 2)
 FLESH_STRENGTH = 0.2e6  # Pa, assumed (module docstring)
 FLESH_RESTITUTION = 0.1  # flesh-flesh (Table 3)
+FLESH_BOND_DAMPING = 0.1  # zeta of the flesh bonds, assumed (module docstring)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -171,7 +175,7 @@ class FleshBonds:
     sigma_c: float = FLESH_STRENGTH  # Pa, tensile strength (assumed)
     tau_c: float = FLESH_STRENGTH  # Pa, shear strength (assumed)
     radius_multiplier: float = 1.0  # lambda: R_b = lambda min(R_i, R_j)
-    damping: float | None = None  # zeta; None: -beta(flesh-flesh restitution 0.1) = 0.59
+    damping: float | None = None  # zeta; None: FLESH_BOND_DAMPING (0.1)
 
     def check(self):
         for name in ("youngs", "shear", "sigma_c", "tau_c", "radius_multiplier"):
@@ -183,7 +187,7 @@ class FleshBonds:
 
     @property
     def zeta(self) -> float:
-        return damping_ratio_from_restitution(FLESH_RESTITUTION) if self.damping is None else float(self.damping)
+        return FLESH_BOND_DAMPING if self.damping is None else float(self.damping)
 
 
 def lattice_bonds(index: np.ndarray) -> np.ndarray:

@@ -198,16 +198,31 @@ def damping_ratio_from_restitution(e: float) -> float:
     return float(-le / np.sqrt(le * le + np.pi ** 2))  # -beta_from_restitution(e), on the host
 
 
-def critical_time_step(params: BondParams, particles) -> float:
-    """Largest stable time step of the bonded spheres (host side, s).
+def critical_time_step(params: BondParams, particles, method: str = "eigen") -> float:
+    """Largest stable time step of the bonded spheres (host side, s). Returns inf without bonds.
 
-    Each bond mode is a spring k with a dashpot of ratio zeta; velocity Verlet with the dashpot
-    fed the half-step velocity is stable for omega dt < 2 (sqrt(1 + zeta^2) - zeta). omega_max of
-    the coupled spheres is bounded by Gershgorin's theorem on M^-1/2 K M^-1/2: for sphere i,
-    omega^2 <= sum_b k_b (1/m_i + 1/sqrt(m_i m_j)), with k_b = (kn + ks) A for translation and
-    kn I + ks J + ks A a_i^2 (bending, twisting, shear through the lever a_i) over the moments of
-    inertia for rotation. Returns inf without bonds.
+    ``method='eigen'`` (default): the exact limit of the linearised bonded bodies under this
+    integrator. Each connected bonded body (a flesh cube: 8 spheres, 48 degrees of freedom) is
+    linearised as in ``bond_update``: with n the unit vector from j to i, a_i, a_j the lever arms
+    and N = [n]x, the relative displacement at the bond centre is
+    delta = u_i - u_j + a_i N theta_i + a_j N theta_j and the relative rotation
+    dtheta = theta_i - theta_j; the stiffness K comes from the energy
+    1/2 [kn A delta_n^2 + ks A |delta_t|^2 + ks J dtheta_n^2 + kn I |dtheta_t|^2] and the damping
+    matrix C from the dashpots 2 zeta sqrt(k m_red) on the same rates. Undamped, the limit is
+    2 / omega_max (largest eigenvalue of M^-1/2 K M^-1/2); damped, the dashpots are fed the
+    half-step velocity and the limit is where the amplification map's spectral radius reaches 1
+    (bisection, ``_damped_limit``). The dashpots on the shear through the lever arms damp the
+    rotational modes far above zeta, so the textbook 2 (sqrt(1 + zeta^2) - zeta) / omega_max is
+    not safe here (tests/test_bonds.py checks the limit brackets the observed instability).
+
+    ``method='gershgorin'``: the bound omega^2 <= sum_b k_b (1/m_i + 1/sqrt(m_i m_j)) per sphere
+    (translation k_b = (kn + ks) A; rotation kn I + ks J + ks A a_i^2 over the moments of inertia)
+    with the textbook damped factor 2 (sqrt(1 + zeta^2) - zeta): no eigen-solve, a safe bound for
+    undamped bonds only -- with damping it can exceed the real limit (1.47e-5 s against 1.01e-5 s
+    for a cube at zeta = 0.59).
     """
+    if method not in ("eigen", "gershgorin"):
+        raise ConfigError(f"method: 'eigen' or 'gershgorin', got {method!r}")
     i = np.asarray(params.i)
     j = np.asarray(params.j)
     n = particles.capacity
@@ -215,28 +230,121 @@ def critical_time_step(params: BondParams, particles) -> float:
     if not real.any():
         return float("inf")
     i, j = i[real], j[real]
-    rb = np.asarray(params.radius)[real]
-    kn, ks = np.asarray(params.kn)[real], np.asarray(params.ks)[real]
-    zeta = np.asarray(params.damping)[real]
-    m = np.asarray(particles.mass)
-    inertia = np.asarray(particles.inertia)
-    r = np.asarray(particles.radius)
-    pos = np.asarray(particles.pos)
-    dist = np.linalg.norm(pos[i] - pos[j], axis=1)
+    rb = np.asarray(params.radius, float)[real]
+    kn, ks = np.asarray(params.kn, float)[real], np.asarray(params.ks, float)[real]
+    zeta = np.asarray(params.damping, float)[real]
+    m = np.asarray(particles.mass, float)
+    inertia = np.asarray(particles.inertia, float)
+    r = np.asarray(particles.radius, float)
+    pos = np.asarray(particles.pos, float)
+    d = pos[i] - pos[j]
+    dist = np.linalg.norm(d, axis=1)
     area = np.pi * rb ** 2
     ib = 0.25 * np.pi * rb ** 4
-    w2 = np.zeros(n)
     limit = 2.0 * (np.sqrt(1.0 + zeta ** 2) - zeta)
-    lim = np.full(n, np.inf)
-    for a, b in ((i, j), (j, i)):
-        arm = dist * r[a] / (r[a] + r[b])
-        kt = (kn + ks) * area
-        kr = kn * ib + ks * 2.0 * ib + ks * area * arm ** 2
-        np.add.at(w2, a, kt * (1.0 / m[a] + 1.0 / np.sqrt(m[a] * m[b])))
-        np.add.at(w2, a, kr * (1.0 / inertia[a] + 1.0 / np.sqrt(inertia[a] * inertia[b])))
-        np.minimum.at(lim, a, limit)
-    ok = w2 > 0
-    return float(np.min(lim[ok] / np.sqrt(w2[ok])))
+    if method == "gershgorin":
+        w2 = np.zeros(n)
+        lim = np.full(n, np.inf)
+        for a, b in ((i, j), (j, i)):
+            arm = dist * r[a] / (r[a] + r[b])
+            kt = (kn + ks) * area
+            kr = kn * ib + ks * 2.0 * ib + ks * area * arm ** 2
+            np.add.at(w2, a, kt * (1.0 / m[a] + 1.0 / np.sqrt(m[a] * m[b])))
+            np.add.at(w2, a, kr * (1.0 / inertia[a] + 1.0 / np.sqrt(inertia[a] * inertia[b])))
+            np.minimum.at(lim, a, limit)
+        ok = w2 > 0
+        return float(np.min(lim[ok] / np.sqrt(w2[ok])))
+    return _eigen_time_step(i, j, d / dist[:, None], dist * r[i] / (r[i] + r[j]), dist * r[j] / (r[i] + r[j]),
+                            kn * area, ks * area, ks * 2.0 * ib, kn * ib, zeta, m[i] * m[j] / (m[i] + m[j]),
+                            inertia[i] * inertia[j] / (inertia[i] + inertia[j]), m, inertia)
+
+
+def _cross_matrix(v):
+    """(B, 3, 3) matrices [v]x with [v]x w = v x w."""
+    z = np.zeros(v.shape[0])
+    return np.stack([np.stack([z, -v[:, 2], v[:, 1]], -1), np.stack([v[:, 2], z, -v[:, 0]], -1),
+                     np.stack([-v[:, 1], v[:, 0], z], -1)], 1)
+
+
+def _eigen_time_step(i, j, nrm, a_i, a_j, k_n, k_s, k_twist, k_bend, zeta, m_red, i_red, m, inertia) -> float:
+    """Exact critical step of ``critical_time_step(method='eigen')`` (host, numpy/scipy)."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+
+    nb = i.shape[0]
+    eye = np.broadcast_to(np.eye(3), (nb, 3, 3))
+    nn = nrm[:, :, None] * nrm[:, None, :]
+    t3 = lambda a, b: a[:, None, None] * nn + b[:, None, None] * (eye - nn)
+    cx = _cross_matrix(nrm)
+    # B_u = [I, a_i N, -I, a_j N], B_theta = [0, I, 0, -I] over (u_i, theta_i, u_j, theta_j)
+    bu = np.concatenate([eye, a_i[:, None, None] * cx, -eye, a_j[:, None, None] * cx], axis=2)
+    bt = np.concatenate([0 * eye, eye, 0 * eye, -eye], axis=2)
+    quad = lambda b, k: np.einsum("bki,bkl,blj->bij", b, k, b)
+    kloc = quad(bu, t3(k_n, k_s)) + quad(bt, t3(k_twist, k_bend))  # (B, 12, 12)
+    c2 = 2.0 * zeta
+    cloc = (quad(bu, t3(c2 * np.sqrt(k_n * m_red), c2 * np.sqrt(k_s * m_red)))
+            + quad(bt, t3(c2 * np.sqrt(k_twist * i_red), c2 * np.sqrt(k_bend * i_red))))
+    nodes = np.unique(np.concatenate([i, j]))
+    local = np.full(int(nodes.max()) + 1, -1)
+    local[nodes] = np.arange(nodes.size)
+    li, lj = local[i], local[j]
+    _, label = connected_components(sp.coo_matrix((np.ones(nb), (li, lj)), shape=(nodes.size,) * 2), directed=False)
+    mass = np.stack([m[nodes]] * 3 + [inertia[nodes]] * 3, 1).reshape(-1)  # (6 n_nodes,)
+    dofs = lambda a: (6 * a[:, None] + np.arange(6)[None, :])
+    gdof = np.concatenate([dofs(li), dofs(lj)], 1)  # (B, 12)
+    rows = np.repeat(gdof, 12, axis=1).reshape(-1)
+    cols = np.tile(gdof, (1, 12)).reshape(-1)
+    scale = 1.0 / np.sqrt(mass)
+    shape = (mass.size,) * 2
+    dyn_k = sp.csr_matrix((kloc.reshape(-1) * scale[rows] * scale[cols], (rows, cols)), shape=shape)
+    dyn_c = sp.csr_matrix((cloc.reshape(-1) * scale[rows] * scale[cols], (rows, cols)), shape=shape)
+    # Components of equal size are solved as one batch (a mixture holds hundreds of like cubes).
+    sizes = np.bincount(label)
+    best = np.inf
+    for size in np.unique(sizes):
+        comps = np.nonzero(sizes == size)[0]
+        if size * 6 > 1200:
+            raise ConfigError(f"bonds: a bonded body of {size} spheres is too large for the exact time-step "
+                              f"solve (at most 200); use critical_time_step(..., method='gershgorin')")
+        members = [np.nonzero(label == c)[0] for c in comps]
+        idx = [dofs(mb).reshape(-1) for mb in members]
+        kk = np.stack([dyn_k[ix][:, ix].toarray() for ix in idx])  # (n_comp, d, d), symmetric
+        cc = np.stack([dyn_c[ix][:, ix].toarray() for ix in idx])
+        lam = np.linalg.eigvalsh(kk)[:, -1]
+        ok = lam > 0
+        if not ok.any():
+            continue
+        kk, cc, lam = kk[ok], cc[ok], lam[ok]
+        upper = 2.0 / np.sqrt(lam)  # the undamped limit; damping only lowers it
+        if not np.any(cc):
+            best = min(best, float(upper.min()))
+            continue
+        best = min(best, _damped_limit(kk, cc, upper))
+    return best
+
+
+def _damped_limit(kk, cc, upper) -> float:
+    """Largest dt below which every batch member's leapfrog amplification map is stable.
+
+    Velocity Verlet with the dashpot fed the half-step velocity is, in the scaled coordinates
+    x = M^1/2 u and y = M^1/2 v_(n+1/2): x' = x + dt y, y' = y - dt (K x' + C y). The largest dt
+    with spectral radius <= 1 is found by bisection (each member between 0 and its undamped
+    limit 2 / omega_max)."""
+    d = kk.shape[-1]
+    eye = np.eye(d)
+
+    def radius(dt):
+        dt = dt[:, None, None]
+        top = np.concatenate([np.broadcast_to(eye, kk.shape), dt * np.broadcast_to(eye, kk.shape)], 2)
+        bot = np.concatenate([-dt * kk, eye - dt * cc - dt * dt * kk], 2)
+        return np.max(np.abs(np.linalg.eigvals(np.concatenate([top, bot], 1))), axis=1)
+
+    lo, hi = np.zeros_like(upper), upper.copy()
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        stable = radius(mid) <= 1.0 + 1e-7
+        lo, hi = np.where(stable, mid, lo), np.where(stable, hi, mid)
+    return float(lo.min())
 
 
 # ---------------------------------------------------------------- one bond

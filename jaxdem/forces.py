@@ -114,11 +114,17 @@ def pair_candidates(p: Particles, idx, hist: ContactHistory, exclude, margin: fl
     return owner & ((d2 <= reach * reach) | (hist.touching > 0)), j
 
 
-def pair_forces(law, p: Particles, materials, idx, hist: ContactHistory, exclude, dt, budget: float = 0.5):
+def pair_forces(law, p: Particles, materials, idx, hist: ContactHistory, exclude, dt,
+                levels: tuple = (0.25, 1.0, 4.0)):
     """Force (N, 3) and torque (N, 3) on each particle from its partners; new history; contact count.
 
-    ``budget`` (static) sizes the compacted candidate buffer as a fraction of the N K / 2 owner
-    slots; more candidates than that switch to the full evaluation of all slots (same result).
+    The law is evaluated on a compacted buffer of candidate slots (owner slots within reach or
+    still touching), not on all N K slots. ``levels`` (static) are the buffer sizes in candidates
+    per particle slot; each step takes the smallest buffer that holds its candidates (``lax.switch``:
+    one branch runs per step in a scan; under ``vmap`` every branch runs), and more candidates than
+    the largest level fall back to the full evaluation of all slots. Every branch gives the same
+    result; a fixed buffer sized for a full bed would cost that bed's price while a device is still
+    filling (a feed-limited run has most slots inactive for most of its time).
     """
     n, k = idx.shape
     cand, j = pair_candidates(p, idx, hist, exclude, law_margin(law))
@@ -145,16 +151,21 @@ def pair_forces(law, p: Particles, materials, idx, hist: ContactHistory, exclude
             flat_hist, out.history)
         return force, torque, new
 
-    cap = max(1, min(n * k, int(budget * n * k / 2)))
-    if cap >= n * k:
-        force, torque, new_hist = evaluate(jnp.arange(n * k), cand_flat)
-    else:
-        def compact(_):
-            slots = jnp.nonzero(cand_flat, size=cap, fill_value=0)[0]
-            return evaluate(slots, jnp.arange(cap) < jnp.sum(cand_flat))
+    caps = sorted({max(1, int(f * n)) for f in levels if max(1, int(f * n)) < n * k})
+    count = jnp.sum(cand_flat)
 
-        force, torque, new_hist = jax.lax.cond(jnp.sum(cand_flat) <= cap, compact,
-                                               lambda _: evaluate(jnp.arange(n * k), cand_flat), None)
+    def compact(cap):
+        def branch(_):
+            slots = jnp.nonzero(cand_flat, size=cap, fill_value=0)[0]
+            return evaluate(slots, jnp.arange(cap) < count)
+        return branch
+
+    branches = [compact(c) for c in caps] + [lambda _: evaluate(jnp.arange(n * k), cand_flat)]
+    if len(branches) == 1:
+        force, torque, new_hist = branches[0](None)
+    else:
+        which = jnp.sum(count > jnp.asarray(caps, count.dtype))
+        force, torque, new_hist = jax.lax.switch(which, branches, None)
     n_contacts = jnp.sum(new_hist.touching > 0)
     return force, torque, new_hist, n_contacts
 

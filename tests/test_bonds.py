@@ -247,3 +247,42 @@ def test_intact_bond_count_and_exclusions():
     assert cnt[3] == 1 and cnt[4] == 1
     ex = np.asarray(bonds.exclusions(bp, bs, n, state.exclude.shape[1]))
     assert 4 not in ex[3] and 3 not in ex[4] and 2 in ex[3] and 5 in ex[4]
+
+
+# ---------------------------------------------------------------- the stability limit
+
+def _free_cube_energy(dt_factor, zeta):
+    """Largest kinetic energy over the initial one of a free flesh cube (random small velocities,
+    no gravity, unbreakable bonds of damping ratio ``zeta``) run at dt_factor x the exact limit."""
+    from jaxdem import factory
+    from jaxdem.bodies import FleshBonds
+    mats = jaxdem.paper_materials(dtype=F64)
+    mix = factory.mixture(mats, 995.8e-6, 0.0, ((-0.01, -0.01, -0.01), (0.01, 0.01, 0.01)), seed=3, dtype=F64,
+                          flesh_options={"bonds": FleshBonds(sigma_c=np.inf, tau_c=np.inf, damping=zeta)})
+    rng = np.random.default_rng(0)
+    p = mix.particles
+    p = replace(p, active=jnp.ones_like(p.active), vel=jnp.asarray(1e-3 * rng.standard_normal(p.pos.shape)),
+                angvel=jnp.asarray(0.5 * rng.standard_normal(p.pos.shape)))
+    bp, bs = mix.bonds, bonds.initial_bond_state(mix.bonds.count, F64)
+    exact = bonds.critical_time_step(bp, p)
+    width = int(np.max(np.bincount(np.concatenate([np.asarray(bp.i), np.asarray(bp.j)]))))
+    system, state = mixture.build_parts(p, mats, dt_factor * exact, bonds=(bp, bs, width), gravity=(0.0, 0.0, 0.0),
+                                        domain=((-0.05, -0.05, -0.05), (0.05, 0.05, 0.05)), check_dt=False)
+    ke = lambda s: jnp.sum(0.5 * s.particles.mass * jnp.sum(s.particles.vel ** 2, 1)
+                           + 0.5 * s.particles.inertia * jnp.sum(s.particles.angvel ** 2, 1))
+    _, obs = jax.jit(lambda sy, st: rollout(sy, st, 3000, segment=100, checkpoint=False, observe=ke,
+                                            step_fn=mixture.mixture_step))(system, state)
+    return float(np.max(np.asarray(obs)) / ke(state)), exact, bonds.critical_time_step(bp, p, method="gershgorin")
+
+
+@pytest.mark.parametrize("zeta", [0.0, 0.59])
+def test_exact_bond_time_step_brackets_the_instability(zeta):
+    """The eigenvalue limit is the real one: at 0.95 x it the cube's energy never grows (the
+    undamped cube conserves it to 1 %); at 1.15 x it grows by orders of magnitude. Undamped,
+    Gershgorin's bound lies below it; damped, the textbook factor 2 (sqrt(1 + zeta^2) - zeta)
+    on it lies above it (the shear dashpots over-damp the rotations): not a safe limit."""
+    stable, exact, gersh = _free_cube_energy(0.95, zeta)
+    unstable, _, _ = _free_cube_energy(1.15, zeta)
+    assert (gersh < exact) if zeta == 0.0 else (gersh > exact)
+    assert stable < 1.01
+    assert unstable > 100.0
