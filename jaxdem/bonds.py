@@ -319,8 +319,32 @@ def _eigen_time_step(i, j, nrm, a_i, a_j, k_n, k_s, k_twist, k_bend, zeta, m_red
         if not np.any(cc):
             best = min(best, float(upper.min()))
             continue
-        best = min(best, _damped_limit(kk, cc, upper))
+        # The members with the lowest undamped limits are bisected; the rest are then checked
+        # stable at the result in one pass (any that are not join the bisection).
+        order = np.argsort(upper)
+        pick = order[:8]
+        while True:
+            dt = _damped_limit(kk[pick], cc[pick], upper[pick])
+            bad = np.nonzero(_spectral_radius(kk, cc, np.full(len(upper), dt)) > 1.0 + _STABLE_TOL)[0]
+            bad = np.setdiff1d(bad, pick)
+            if bad.size == 0:
+                break
+            pick = np.concatenate([pick, bad])
+        best = min(best, dt)
     return best
+
+
+_STABLE_TOL = 1e-7  # spectral radius counted as 1 (rigid-body modes give 1 to round-off)
+
+
+def _spectral_radius(kk, cc, dt):
+    """(B,) spectral radii of the leapfrog amplification maps of ``_damped_limit``."""
+    d = kk.shape[-1]
+    eye = np.broadcast_to(np.eye(d), kk.shape)
+    dt = np.asarray(dt)[:, None, None]
+    top = np.concatenate([eye, dt * eye], 2)
+    bot = np.concatenate([-dt * kk, eye - dt * cc - dt * dt * kk], 2)
+    return np.max(np.abs(np.linalg.eigvals(np.concatenate([top, bot], 1))), axis=1)
 
 
 def _damped_limit(kk, cc, upper) -> float:
@@ -330,19 +354,10 @@ def _damped_limit(kk, cc, upper) -> float:
     x = M^1/2 u and y = M^1/2 v_(n+1/2): x' = x + dt y, y' = y - dt (K x' + C y). The largest dt
     with spectral radius <= 1 is found by bisection (each member between 0 and its undamped
     limit 2 / omega_max)."""
-    d = kk.shape[-1]
-    eye = np.eye(d)
-
-    def radius(dt):
-        dt = dt[:, None, None]
-        top = np.concatenate([np.broadcast_to(eye, kk.shape), dt * np.broadcast_to(eye, kk.shape)], 2)
-        bot = np.concatenate([-dt * kk, eye - dt * cc - dt * dt * kk], 2)
-        return np.max(np.abs(np.linalg.eigvals(np.concatenate([top, bot], 1))), axis=1)
-
     lo, hi = np.zeros_like(upper), upper.copy()
-    for _ in range(40):
+    for _ in range(30):
         mid = 0.5 * (lo + hi)
-        stable = radius(mid) <= 1.0 + 1e-7
+        stable = _spectral_radius(kk, cc, mid) <= 1.0 + _STABLE_TOL
         lo, hi = np.where(stable, mid, lo), np.where(stable, hi, mid)
     return float(lo.min())
 
