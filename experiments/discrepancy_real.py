@@ -1,17 +1,16 @@
 """The discrepancy workflow on the seed paper's measurements.
 
-    python experiments/discrepancy_real.py [--out experiments/out/discrepancy] [--demo] [--repose-runs N]
+    python experiments/discrepancy_real.py [--out experiments/out/discrepancy] [--demo] [--run-repose]
 
 1. Converts the paper's measurements (jaxdem/data/angle_of_repose.csv, measured_prototype.csv)
    into the discrepancy schema (``repose`` and ``separator`` rows) and validates them.
 2. Separator: compares the paper's own simulation with its prototype at the one setting where
    both exist (A = 110 r/min, B = 3 mm, C = 5 deg) and at the optimum (the RSM prediction
    against the prototype): relative errors, and what can be concluded without replicate scatter.
-3. Repose: with Table 3's coefficients, the simulated angle of repose of each material, its
-   finite-difference sensitivity to rolling and sliding friction, and the one-parameter
-   calibration that closes the gap. This needs a heap simulation exposing
-       experiments.angle_of_repose.repose_angle(material: str, materials: MaterialTable, seed: int) -> float
-   (degrees). When it is not in the tree, this step is reported as blocked.
+3. Repose: with Table 3's coefficients, the simulated angle of repose of each material, what it
+   gets wrong, which candidate cause (JKR cohesion, rolling or sliding friction) explains it and
+   the gain after calibrating that one: ``experiments.repose_calibration`` (heap runs of a few
+   minutes each; ``--run-repose`` runs it, otherwise its summary.json is read).
 4. ``--demo``: the full impact workflow on a synthetic drop-test dataset with a hidden plastic
    yield (the report and residual figures before/after of ``jaxdem.discrepancy.report``).
 
@@ -77,33 +76,18 @@ def separator_comparison() -> list:
     return out
 
 
-def repose_study(n_runs: int) -> dict:
-    try:
-        from experiments.angle_of_repose import repose_angle  # noqa: F401
-    except Exception as exc:  # the heap simulation is another module's; report instead of failing
-        return {"status": "blocked", "reason": f"experiments.angle_of_repose.repose_angle not available ({exc!s})"}
-    import jaxdem
-    results = {}
-    for r in _read("angle_of_repose.csv"):
-        mat = r["material"]
-        measured = float(r["measured_angle_of_repose_deg"])
-        mats = jaxdem.paper_materials()
-        pair = _MATERIAL_PAIR[mat].split("-")
-        t0 = time.time()
-        seeds = range(max(1, n_runs))
-        base = [repose_angle(mat, mats, s) for s in seeds]
-        a0, sd = float(np.mean(base)), float(np.std(base, ddof=1)) if len(base) > 1 else float("nan")
-        sens = {}
-        for coef, h in (("rolling_friction", 0.05), ("friction", 0.05)):
-            v = float(getattr(mats, coef)[mats.index(pair[0]), mats.index(pair[1])])
-            up = mats.with_pair(pair[0], pair[1], **{coef: v + h})
-            sens[coef] = {"value": v, "dangle_dcoef": (float(np.mean([repose_angle(mat, up, s) for s in seeds])) - a0) / h}
-        best = max(sens, key=lambda c: abs(sens[c]["dangle_dcoef"]))
-        slope = sens[best]["dangle_dcoef"]
-        results[mat] = {"measured_deg": measured, "simulated_deg": a0, "run_sd_deg": sd, "error_deg": a0 - measured,
-                        "sensitivity": sens, "calibrated": {best: sens[best]["value"] + (measured - a0) / slope}
-                        if slope != 0 else {}, "seconds": time.time() - t0}
-    return {"status": "done", "materials": results}
+def repose_study(summary_path: str, run: bool = False, bodies: int = 150) -> dict:
+    """The heap study of ``experiments.repose_calibration`` (baseline with Table 3, candidate
+    causes, calibration, verification): read from ``summary_path``, or run first with ``run``."""
+    if run:
+        from experiments import repose_calibration
+        repose_calibration.main(["--bodies", str(bodies), "--out", summary_path,
+                                 "--cache", os.path.join(os.path.dirname(summary_path), "runs.jsonl")])
+    if not os.path.exists(summary_path):
+        return {"status": "not run", "reason": f"{summary_path} missing: run python -m experiments.repose_calibration"}
+    with open(summary_path) as f:
+        data = json.load(f)
+    return {"status": "done", "bodies": data["bodies"], "materials": data["materials"]}
 
 
 def demo(out_dir: str) -> dict:
@@ -156,13 +140,21 @@ def plot(out_dir: str, sep: list, rows: list, repose: dict) -> list:
     fig, ax = plt.subplots(figsize=(5, 3.2))
     rep = [r for r in rows if r["experiment"] == "repose"]
     x = np.arange(len(rep))
-    ax.bar(x - 0.18, [r["angle_deg"] for r in rep], 0.36, label="measured (cylinder lifting)")
     if repose.get("status") == "done":
-        ax.bar(x + 0.18, [repose["materials"][r["material"]]["simulated_deg"] for r in rep], 0.36,
-               label="simulated, Table 3")
+        key = {"melon_seed": "seed", "melon_flesh": "flesh", "seed_flesh_mixture": "mixture"}
+        res = [repose["materials"].get(key[r["material"]]) for r in rep]
+        base = [m["baseline"]["angle_deg"] if m else np.nan for m in res]
+        err = [m["baseline"]["se_deg"] if m else np.nan for m in res]
+        cal = [next((c["verified"]["angle_deg"] for c in m["candidates"] if "verified" in c), np.nan) if m else np.nan
+               for m in res]
+        ax.bar(x - 0.27, [r["angle_deg"] for r in rep], 0.27, label="measured (cylinder lifting)")
+        ax.bar(x, base, 0.27, yerr=np.nan_to_num(err), label="simulated, Table 3 (90 = column stands)")
+        ax.bar(x + 0.27, cal, 0.27, label="simulated, calibrated cause")
+    else:
+        ax.bar(x - 0.18, [r["angle_deg"] for r in rep], 0.36, label="measured (cylinder lifting)")
     ax.set_xticks(x, [r["material"] for r in rep], fontsize=8)
     ax.set_ylabel("angle of repose (deg)")
-    ax.set_title("simulation " + ("done" if repose.get("status") == "done" else "blocked: no heap model"), fontsize=9)
+    ax.set_title("heap simulation " + ("done" if repose.get("status") == "done" else "not run"), fontsize=9)
     ax.legend(fontsize=8)
     fig.tight_layout()
     figs.append(os.path.join(out_dir, "repose_measured_vs_simulated.png"))
@@ -185,15 +177,26 @@ def write_markdown(out_dir: str, summary: dict, figs: list) -> None:
           "## Angle of repose with Table 3's coefficients", ""]
     rep = summary["repose"]
     if rep["status"] == "done":
-        L += ["| material | measured | simulated | sd of runs | error | most sensitive coefficient | calibrated |",
-              "|---|---|---|---|---|---|---|"]
+        L += [f"Cylinder-lifting heaps of {rep['bodies']} bodies (`experiments/repose_calibration.py`; one run per "
+              "row, angle +- its standard error over the fitted sectors; 90 = the column stands, no heap).", "",
+              "| material | measured | Table 3 | error | significant (> 2 SE) | candidates: angle after one step "
+              "(share of the gap closed) | verdict | cause | calibrated | verified angle | gain |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
         for m, r in rep["materials"].items():
-            cal = ", ".join(f"{k} = {v:.3f}" for k, v in r["calibrated"].items())
-            L.append(f"| {m} | {r['measured_deg']:.2f} | {r['simulated_deg']:.2f} | {r['run_sd_deg']:.2f} | "
-                     f"{r['error_deg']:+.2f} | {max(r['sensitivity'], key=lambda c: abs(r['sensitivity'][c]['dangle_dcoef']))} | {cal} |")
+            b = r["baseline"]
+            cands = "; ".join(f"{c['name']} -> {c['angle_deg']:.1f} ({100 * c['progress']:.0f} %)" for c in r["candidates"])
+            ver = next((c["verified"] for c in r["candidates"] if "verified" in c), None)
+            cal = ", ".join(f"{k} = {v:.3g}" for k, v in r.get("calibrated", {}).items()) or "-"
+            vs = "-" if ver is None else f"{ver['angle_deg']:.1f} +- {ver['se_deg']:.1f}"
+            L.append(f"| {m} | {r['measured_deg']:.2f} | {b['angle_deg']:.1f} +- {b['se_deg']:.1f} | {r['error_deg']:+.1f} | "
+                     f"{'yes' if r['significant'] else 'no'} | {cands or '-'} | {r['verdict']} | {r['cause'] or '-'} | "
+                     f"{cal} | {vs} | "
+                     f"{100 * r['gain']:.0f} % |")
+        L += ["", "Table 3 values: " + "; ".join(f"{m}: " + ", ".join(f"{k} {v:g}" for k, v in r["table3"].items())
+                                                for m, r in rep["materials"].items()) + "."]
     else:
-        L += [f"**Blocked**: {rep['reason']}. The measured angles (22.19, 28.08, 25.33 deg) and Table 3's inputs are",
-              "validated as `repose` rows; the heap simulation is needed to say what angle Table 3 gives."]
+        L += [f"**Not run**: {rep['reason']}. The measured angles (22.19, 28.08, 25.33 deg) and Table 3's inputs are",
+              "validated as `repose` rows."]
     if "demo" in summary:
         d = summary["demo"]
         L += ["", "## Demonstration on a synthetic drop test (hidden plastic yield, v_y = 0.5 m/s, e0 = 0.9)", "",
@@ -211,7 +214,9 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=os.path.join("experiments", "out", "discrepancy"))
     ap.add_argument("--demo", action="store_true", help="also run the impact workflow on a synthetic dataset")
-    ap.add_argument("--repose-runs", type=int, default=2, help="heap runs (seeds) per parameter set")
+    ap.add_argument("--repose-summary", default=os.path.join("experiments", "out", "repose_calibration", "summary.json"))
+    ap.add_argument("--run-repose", action="store_true", help="run the heap study first (about an hour of CPU)")
+    ap.add_argument("--bodies", type=int, default=150, help="bodies per heap when running the study")
     args = ap.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
     rows = paper_rows()
@@ -220,7 +225,7 @@ def main(argv=None):
         f.write(text)
     data = parse_rows(text, "paper_measurements.csv")  # validates the conversion
     sep = separator_comparison()
-    repose = repose_study(args.repose_runs)
+    repose = repose_study(args.repose_summary, args.run_repose, args.bodies)
     summary = {"validated": {k: int(len(d.group)) for k, d in data.items()}, "separator": sep, "repose": repose}
     if args.demo:
         summary["demo"] = demo(os.path.join(args.out, "demo_impact"))

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import resource
 import sys
 import time
@@ -55,9 +56,9 @@ def main(argv=None) -> int:
         return 2
     t_run = cfg.machine_time if a.time is None else a.time
     dt = float(sep.system.dt)
-    n_steps = int(round(t_run / dt))
     every = max(1, int(round(a.snapshot_every / dt)))
     seg = max(1, min(a.segment, every))
+    n_steps = int(math.ceil(round(t_run / dt, 6) / seg)) * seg  # as separator.run: whole segments
     snaps = [dio.snapshot(sep.state)]
     bar = tqdm(total=n_steps, unit="step", disable=a.no_progress, desc=f"{cfg.name} A={a.speed} B={a.gap} C={a.angle}")
     timing = {"first_segment_s": None}

@@ -44,7 +44,7 @@ def name_of(d, seed):
     return f"A{d['speed']:g}_B{d['gap']:g}_C{d['angle']:g}_s{seed}"
 
 
-def run_one(sep_cache, cfg_name, d, seed, t, progress=True):
+def run_one(sep_cache, cfg_name, d, seed, t, progress=True, segment=500):
     import jax
     from tqdm import tqdm
 
@@ -68,7 +68,7 @@ def run_one(sep_cache, cfg_name, d, seed, t, progress=True):
         last[0] = done
 
     t0 = time.perf_counter()
-    state, series = run(sep_d, machine_time=t, segment=200, callback=cb)
+    state, series = run(sep_d, machine_time=t, segment=segment, callback=cb)
     jax.block_until_ready(state.particles.pos)
     wall = time.perf_counter() - t0
     bar.close()
@@ -141,6 +141,10 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--out", default="experiments/out/sweeps")
     ap.add_argument("--report-only", action="store_true")
+    ap.add_argument("--designs", type=int, nargs="+", default=None,
+                    help="indices into the 7 designs (0 = centre) to run here; others are only read "
+                         "(lets two processes share the sweep)")
+    ap.add_argument("--segment", type=int, default=500, help="steps per jitted segment")
     ap.add_argument("--no-progress", action="store_true")
     a = ap.parse_args(argv)
     out = Path(a.out)
@@ -148,15 +152,15 @@ def main(argv=None) -> int:
     results = {}
     cache: dict = {}
     for seed in a.seeds:
-        for d in designs():
+        for k, d in enumerate(designs()):
             nm = name_of(d, seed)
             f = out / f"{nm}.json"
             if f.exists():
                 results[nm] = json.loads(f.read_text())
                 continue
-            if a.report_only:
+            if a.report_only or (a.designs is not None and k not in a.designs):
                 continue
-            res = run_one(cache, a.config, d, seed, a.time, progress=not a.no_progress)
+            res = run_one(cache, a.config, d, seed, a.time, progress=not a.no_progress, segment=a.segment)
             f.write_text(json.dumps(res, indent=1, default=float))
             results[nm] = res
             (out / "report.md").write_text(report(results, a.config, a.seeds, a.time))

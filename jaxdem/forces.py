@@ -114,6 +114,9 @@ def pair_candidates(p: Particles, idx, hist: ContactHistory, exclude, margin: fl
     return owner & ((d2 <= reach * reach) | (hist.touching > 0)), j
 
 
+_SMALL = 16384  # slots
+
+
 def pair_forces(law, p: Particles, materials, idx, hist: ContactHistory, exclude, dt,
                 levels: tuple = (0.25, 1.0, 4.0)):
     """Force (N, 3) and torque (N, 3) on each particle from its partners; new history; contact count.
@@ -122,7 +125,8 @@ def pair_forces(law, p: Particles, materials, idx, hist: ContactHistory, exclude
     still touching), not on all N K slots. ``levels`` (static) are the buffer sizes in candidates
     per particle slot; each step takes the smallest buffer that holds its candidates (``lax.switch``:
     one branch runs per step in a scan; under ``vmap`` every branch runs), and more candidates than
-    the largest level fall back to the full evaluation of all slots. Every branch gives the same
+    the largest level fall back to the full evaluation of all slots (systems of at most 16384
+    slots always take it). Every branch gives the same
     result; a fixed buffer sized for a full bed would cost that bed's price while a device is still
     filling (a feed-limited run has most slots inactive for most of its time).
     """
@@ -151,7 +155,8 @@ def pair_forces(law, p: Particles, materials, idx, hist: ContactHistory, exclude
             flat_hist, out.history)
         return force, torque, new
 
-    caps = sorted({max(1, int(f * n)) for f in levels if max(1, int(f * n)) < n * k})
+    # small systems evaluate every slot: compaction would not pay for its compile time
+    caps = [] if n * k <= _SMALL else sorted({max(1, int(f * n)) for f in levels if max(1, int(f * n)) < n * k})
     count = jnp.sum(cand_flat)
 
     def compact(cap):

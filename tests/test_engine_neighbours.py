@@ -176,3 +176,32 @@ def test_static_friction_survives_rebuilds():
     # a list that forgot the history on reordering lets B slip down each time (~1 um per reset:
     # m g sin / k_t), a million times the agreement above
     assert slide("forgetful") - slide("rebuilt") > 1e-6
+
+
+def test_compacted_buffer_ladder_gives_the_full_evaluation():
+    """Every branch of the pair stage's buffer ladder (smallest buffer that holds the candidates,
+    fallback to all slots) gives the all-slots result: forces, torques, history to 1e-12."""
+    from jaxdem.forces import pair_forces
+    from jaxdem.pytree import replace
+    rng = np.random.default_rng(4)
+    side = 10
+    g = np.stack(np.meshgrid(*[np.arange(side)] * 3, indexing="ij"), -1).reshape(-1, 3) * 1.7 * R
+    pos = g + 0.05 * R * rng.standard_normal(g.shape)  # 1000 spheres, many in contact
+    mats = jaxdem.make_material_table({"m": dict(youngs=E, poisson=NU, density=RHO)},
+                                      {("m", "m"): dict(restitution=0.5, friction=0.4, rolling_friction=0.1,
+                                                        surface_energy=0.0)}, dtype=F64)
+    p = jaxdem.make_particles(pos, R, ["m"] * len(pos), mats, vel=0.01 * rng.standard_normal(pos.shape), dtype=F64)
+    p = replace(p, active=p.active.at[::7].set(False))
+    system, state = jaxdem.build(p, mats, DT, gravity=(0.0, 0.0, 0.0))
+    idx = state.nbrs.idx
+    n, k = idx.shape
+    assert n * k > 16384  # the ladder is in use
+    run = lambda levels: jax.jit(lambda s: pair_forces(system.pair_law, p, mats, s.nbrs.idx, s.pair_hist, s.exclude,
+                                                       DT, levels=levels))(state)
+    full = run(())
+    count = int(full[3])
+    assert count > 0.5 * n  # a dense pile: the first levels are too small for it
+    for levels in ((0.01,), (count / n * 1.001, 4.0), (count / n * 0.5, count / n * 2.0)):
+        out = run(levels)
+        for a, b in zip(jax.tree_util.tree_leaves(full), jax.tree_util.tree_leaves(out)):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=0, atol=1e-12)

@@ -509,7 +509,8 @@ _jit_segment = jax.jit(_scan_segment, static_argnums=(0, 3))
 
 def run(sep: Separator, machine_time: float | None = None, segment: int = 200, callback=None, state: State | None = None,
         max_retries: int = 6):
-    """Advance the device for ``machine_time`` s (default the config's). Returns
+    """Advance the device for ``machine_time`` s (default the config's; rounded up to whole
+    segments, i.e. by less than ``segment`` steps). Returns
     ``(state, series)``: ``series`` maps each ``diagnostics`` key to a per-step numpy array.
     Re-runs a segment with a larger neighbour list on overflow; raises SimulationError naming the
     step and the particle for a lost (escaped) or non-finite particle, or on a mass-balance break.
@@ -518,7 +519,8 @@ def run(sep: Separator, machine_time: float | None = None, segment: int = 200, c
     system = sep.system
     state = sep.state if state is None else state
     t = sep.config.machine_time if machine_time is None else float(machine_time)
-    n_steps = int(round(t / float(system.dt)))
+    # whole segments: a shorter last one would compile the segment a second time (~1 min)
+    n_steps = int(math.ceil(round(t / float(system.dt), 6) / segment)) * segment
     series: dict = {}
     done = 0
     while done < n_steps:
