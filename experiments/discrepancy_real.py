@@ -76,7 +76,7 @@ def separator_comparison() -> list:
     return out
 
 
-def repose_study(summary_path: str, run: bool = False, bodies: int = 150) -> dict:
+def repose_study(summary_path: str, run: bool = False, bodies: int = 300) -> dict:
     """The heap study of ``experiments.repose_calibration`` (baseline with Table 3, candidate
     causes, calibration, verification): read from ``summary_path``, or run first with ``run``."""
     if run:
@@ -216,7 +216,7 @@ def main(argv=None):
     ap.add_argument("--demo", action="store_true", help="also run the impact workflow on a synthetic dataset")
     ap.add_argument("--repose-summary", default=os.path.join("experiments", "out", "repose_calibration", "summary.json"))
     ap.add_argument("--run-repose", action="store_true", help="run the heap study first (about an hour of CPU)")
-    ap.add_argument("--bodies", type=int, default=150, help="bodies per heap when running the study")
+    ap.add_argument("--bodies", type=int, default=300, help="bodies per heap when running the study")
     args = ap.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
     rows = paper_rows()

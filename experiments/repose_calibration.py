@@ -23,11 +23,12 @@ than 2 SE). Verdict: ``named`` when the verified run is within 2 SE of the measu
 ``unexplained`` when no candidate gets there, ``none`` when the baseline is within 2 SE. Gain:
 the fraction of the baseline's absolute error removed by the calibrated value.
 
-One run is one heap: a few minutes of CPU at 150 bodies. Results are cached per run in
+One run is one heap: 5-15 minutes of one CPU core at 300 bodies. Results are cached per run in
 ``--cache`` (JSON lines), so an interrupted study resumes where it stopped.
 
-    python -m experiments.repose_calibration [--bodies 150] [--materials seed flesh mixture]
+    python -m experiments.repose_calibration [--bodies 300] [--materials seed flesh mixture]
         [--cache experiments/out/repose_calibration/runs.jsonl] [--out .../summary.json]
+        [--baseline-json experiments/out/repose_paper_300.json]
 """
 from __future__ import annotations
 
@@ -76,6 +77,31 @@ class Runner:
                         r = json.loads(line)
                         self.done[r["key"]] = r
         os.makedirs(os.path.dirname(cache) or ".", exist_ok=True)
+
+    def adopt(self, path: str) -> int:
+        """Take Table 3 baseline heaps already run by ``experiments.angle_of_repose --out`` (same
+        bodies count and seed, no overrides) into the cache; returns how many were taken."""
+        with open(path) as f:
+            data = json.load(f)
+        taken = 0
+        for res in data if isinstance(data, list) else [data]:
+            if (res.get("n_bodies") != self.bodies or res.get("seed") != self.seed
+                    or res.get("rolling_friction_override") is not None or res.get("surface_energy_scale", 1.0) != 1.0
+                    or not res.get("flesh_rigid", True)):
+                continue
+            values = table3(res["material"])
+            k = self.key(res["material"], values)
+            if k in self.done:
+                continue
+            ang, se, col = angle_of(res)
+            rec = {"key": k, "material": res["material"], "values": values, "angle_deg": ang, "se_deg": se,
+                   "column": col, "sectors_deg": res["sectors_deg"], "height_m": res["height"],
+                   "wall_time_s": res["wall_time_s"], "n_spheres": res["n_spheres"], "source": path}
+            with open(self.cache, "a") as f:
+                f.write(json.dumps(rec) + "\n")
+            self.done[k] = rec
+            taken += 1
+        return taken
 
     def key(self, material, values):
         return json.dumps([material, self.bodies, self.seed, {k: round(v, 6) for k, v in sorted(values.items())}])
@@ -185,14 +211,18 @@ def study(material: str, measured: float, run: Runner) -> dict:
 def main(argv=None):
     from experiments.angle_of_repose import measured_angles
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--bodies", type=int, default=150)
+    ap.add_argument("--bodies", type=int, default=300)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--materials", nargs="+", default=["seed", "flesh", "mixture"], choices=list(MATERIAL_PAIR))
     ap.add_argument("--cache", default=os.path.join("experiments", "out", "repose_calibration", "runs.jsonl"))
     ap.add_argument("--out", default=os.path.join("experiments", "out", "repose_calibration", "summary.json"))
+    ap.add_argument("--baseline-json", default=None,
+                    help="Table 3 heaps already run by experiments.angle_of_repose --out (reused as baselines)")
     ap.add_argument("--verbose", action="store_true")
     a = ap.parse_args(argv)
     run = Runner(a.cache, a.bodies, a.seed, a.verbose)
+    if a.baseline_json:
+        print(f"baselines taken from {a.baseline_json}: {run.adopt(a.baseline_json)}", flush=True)
     meas = measured_angles()
     res = {}
     for m in a.materials:
