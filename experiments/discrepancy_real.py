@@ -76,6 +76,26 @@ def separator_comparison() -> list:
     return out
 
 
+def separator_study(runs_dir: str) -> dict:
+    """This project's reduced device model against the prototype at A 110 / B 3 / C 5: the runs
+    of ``experiments.separator --json`` in ``runs_dir`` (one per flesh bond strength; the
+    Table 3 + assumed-strength model is the one with ``flesh_strength_Pa`` null)."""
+    rows = []
+    if os.path.isdir(runs_dir):
+        for name in sorted(os.listdir(runs_dir)):
+            if not name.endswith(".json"):
+                continue
+            with open(os.path.join(runs_dir, name)) as f:
+                text = f.read()
+            r = json.loads(text[text.index("{"):])
+            d = r["design"]
+            rows.append({"run": name, "A_rpm": d["speed_rpm"], "B_mm": d["gap_mm"], "C_deg": d["angle_deg"],
+                         "flesh_strength_Pa": d.get("flesh_strength_Pa") or 0.2e6, "G1_pct": r["G1"], "G2_pct": r["G2"],
+                         "fed_kg": r["fed_mass"], "juice_kg": r["juice_mass"], "seed_outlet_kg": r["seed_outlet_mass"],
+                         "flesh_fed_kg": r["fed_kg"]["flesh"], "wall_s": r["performance"]["wall_s"]})
+    return {"prototype_G1_pct": 3.77, "runs": sorted(rows, key=lambda r: -r["flesh_strength_Pa"])}
+
+
 def repose_study(summary_path: str, run: bool = False, bodies: int = 300) -> dict:
     """The heap study of ``experiments.repose_calibration`` (baseline with Table 3, candidate
     causes, calibration, verification): read from ``summary_path``, or run first with ``run``."""
@@ -197,6 +217,19 @@ def write_markdown(out_dir: str, summary: dict, figs: list) -> None:
     else:
         L += [f"**Not run**: {rep['reason']}. The measured angles (22.19, 28.08, 25.33 deg) and Table 3's inputs are",
               "validated as `repose` rows."]
+    own = summary.get("separator_model", {"runs": []})
+    L += ["", "## Separator: this project's reduced model against the prototype (A 110 r/min, B 3 mm, C 5 deg)", ""]
+    if own["runs"]:
+        L += ["| flesh bond strength (MPa) | G1 % | G2 % | flesh fed (kg) | juice (kg) | seed outlet (kg) | wall (s) |",
+              "|---|---|---|---|---|---|---|"]
+        for r in own["runs"]:
+            L.append(f"| {r['flesh_strength_Pa'] / 1e6:g} | {r['G1_pct']:.1f} | {r['G2_pct']:.2f} | {r['flesh_fed_kg']:.3f} | "
+                     f"{r['juice_kg']:.4f} | {r['seed_outlet_kg']:.4f} | {r['wall_s']:.0f} |")
+        L += ["", f"Prototype: G1 = {own['prototype_G1_pct']} %. The reduced drum (80 mm) gives the flesh a 35 mm axial "
+              "path and 0.5 s, so its absolute G1 is not the full machine's; the strength runs show which way the "
+              "named cause moves it, not a calibrated value."]
+    else:
+        L += ["No runs found in the separator runs folder."]
     if "demo" in summary:
         d = summary["demo"]
         L += ["", "## Demonstration on a synthetic drop test (hidden plastic yield, v_y = 0.5 m/s, e0 = 0.9)", "",
@@ -215,6 +248,8 @@ def main(argv=None):
     ap.add_argument("--out", default=os.path.join("experiments", "out", "discrepancy"))
     ap.add_argument("--demo", action="store_true", help="also run the impact workflow on a synthetic dataset")
     ap.add_argument("--repose-summary", default=os.path.join("experiments", "out", "repose_calibration", "summary.json"))
+    ap.add_argument("--separator-runs", default=os.path.join("experiments", "out", "separator_strength"),
+                    help="folder of experiments.separator --json outputs at 110/3/5 (one per flesh strength)")
     ap.add_argument("--run-repose", action="store_true", help="run the heap study first (about an hour of CPU)")
     ap.add_argument("--bodies", type=int, default=300, help="bodies per heap when running the study")
     args = ap.parse_args(argv)
@@ -226,7 +261,9 @@ def main(argv=None):
     data = parse_rows(text, "paper_measurements.csv")  # validates the conversion
     sep = separator_comparison()
     repose = repose_study(args.repose_summary, args.run_repose, args.bodies)
-    summary = {"validated": {k: int(len(d.group)) for k, d in data.items()}, "separator": sep, "repose": repose}
+    own = separator_study(args.separator_runs)
+    summary = {"validated": {k: int(len(d.group)) for k, d in data.items()}, "separator": sep, "repose": repose,
+               "separator_model": own}
     if args.demo:
         summary["demo"] = demo(os.path.join(args.out, "demo_impact"))
     figs = plot(args.out, sep, rows, repose)

@@ -33,6 +33,8 @@ def main(argv=None) -> int:
     ap.add_argument("--snapshot-every", type=float, default=0.01, help="s between snapshots")
     ap.add_argument("--segment", type=int, default=200, help="steps per jitted segment")
     ap.add_argument("--feed-mass", type=float, default=None, help="override the config's feed mass (kg)")
+    ap.add_argument("--flesh-strength", type=float, default=None,
+                    help="flesh bond strength sigma_c = tau_c (Pa); default: bodies.FLESH_STRENGTH (0.2 MPa, assumed)")
     ap.add_argument("--float64", action="store_true")
     ap.add_argument("--json", action="store_true", help="print the outcomes as JSON")
     ap.add_argument("--no-progress", action="store_true")
@@ -50,7 +52,12 @@ def main(argv=None) -> int:
     cfg = CONFIGS[a.config]
     dtype = jnp.float64 if a.float64 else jnp.float32
     try:
-        sep = build_separator(cfg, a.speed, a.gap, a.angle, seed=a.seed, dtype=dtype, feed_mass=a.feed_mass)
+        fopts = None
+        if a.flesh_strength is not None:
+            from jaxdem.bodies import FleshBonds
+            fopts = {"bonds": FleshBonds(sigma_c=a.flesh_strength, tau_c=a.flesh_strength)}
+        sep = build_separator(cfg, a.speed, a.gap, a.angle, seed=a.seed, dtype=dtype, feed_mass=a.feed_mass,
+                              flesh_options=fopts)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -91,7 +98,8 @@ def main(argv=None) -> int:
             "device": str(jax.devices()[0])}
     perf["particle_steps_per_s"] = perf["steps_per_s"] * n
     res["performance"] = perf
-    design = {"speed_rpm": a.speed, "gap_mm": a.gap, "angle_deg": a.angle, "seed": a.seed, "time_s": t_run}
+    design = {"speed_rpm": a.speed, "gap_mm": a.gap, "angle_deg": a.angle, "seed": a.seed, "time_s": t_run,
+              "flesh_strength_Pa": a.flesh_strength}
     dio.write_run(a.out, cfg, design, series, snaps, res)
     if a.json:
         print(json.dumps({"design": design, "config": cfg.name, **res}, indent=1, default=float))
