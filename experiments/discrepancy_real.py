@@ -138,7 +138,7 @@ def demo(out_dir: str) -> dict:
         "baseline_heldout_rmse": js["baseline"]["heldout_rmse"], "truth": {"yield_speed": 0.5, "restitution": 0.9}}
 
 
-def plot(out_dir: str, sep: list, rows: list, repose: dict) -> list:
+def plot(out_dir: str, sep: list, rows: list, repose: dict, small_heaps: str | None = None) -> list:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -167,15 +167,24 @@ def plot(out_dir: str, sep: list, rows: list, repose: dict) -> list:
         err = [m["baseline"]["se_deg"] if m else np.nan for m in res]
         cal = [next((c["verified"]["angle_deg"] for c in m["candidates"] if "verified" in c), np.nan) if m else np.nan
                for m in res]
-        ax.bar(x - 0.27, [r["angle_deg"] for r in rep], 0.27, label="measured (cylinder lifting)")
-        ax.bar(x, base, 0.27, yerr=np.nan_to_num(err), label="simulated, Table 3 (90 = column stands)")
-        ax.bar(x + 0.27, cal, 0.27, label="simulated, calibrated cause")
+        small = {}
+        if small_heaps and os.path.exists(small_heaps):
+            with open(small_heaps) as f:
+                small = {r["material"]: (r["angle_deg"] if np.isfinite(r["angle_deg"]) else 90.0) for r in json.load(f)}
+        w = 0.2
+        ax.bar(x - 1.5 * w, [r["angle_deg"] for r in rep], w, label="measured (cylinder lifting)")
+        ax.bar(x - 0.5 * w, base, w, yerr=np.nan_to_num(err), label=f"Table 3, {repose['bodies']} bodies")
+        ax.bar(x + 0.5 * w, [small.get(key[r["material"]], np.nan) for r in rep], w, hatch="//",
+               label="Table 3, 150 bodies (90 = column stands)")
+        if np.isfinite(cal).any():
+            ax.bar(x + 1.5 * w, cal, w, label="calibrated cause")
+        ax.set_ylim(0, 100)
     else:
         ax.bar(x - 0.18, [r["angle_deg"] for r in rep], 0.36, label="measured (cylinder lifting)")
     ax.set_xticks(x, [r["material"] for r in rep], fontsize=8)
     ax.set_ylabel("angle of repose (deg)")
     ax.set_title("heap simulation " + ("done" if repose.get("status") == "done" else "not run"), fontsize=9)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7, loc="upper left")
     fig.tight_layout()
     figs.append(os.path.join(out_dir, "repose_measured_vs_simulated.png"))
     fig.savefig(figs[-1], dpi=110)
@@ -212,6 +221,16 @@ def write_markdown(out_dir: str, summary: dict, figs: list) -> None:
                      f"{'yes' if r['significant'] else 'no'} | {cands or '-'} | {r['verdict']} | {r['cause'] or '-'} | "
                      f"{cal} | {vs} | "
                      f"{100 * r['gain']:.0f} % |")
+        named = [m for m, r in rep["materials"].items() if r["verdict"] == "named"]
+        L += ["", "What it gets wrong: " + ("nothing beyond the heaps' own scatter -- Table 3 (calibrated by the paper "
+              "on these very angles) reproduces all three within 2 standard errors, so the workflow names no cause and "
+              "there is nothing to calibrate (gain 0)." if not named and all(r["verdict"] == "none" for r in
+              rep["materials"].values()) else "see the verdicts above.")
+              + " The test scale matters: with 150 bodies (fill 66-85 mm) the seed heap gave 17.8 +- 5.9 deg and the "
+              "flesh and mixture columns stood after lifting -- Table 3's JKR cohesion (1.27 J/m2 flesh-flesh, "
+              "2.21 J/m2 seed-flesh) holds a short column up; the 125-134 mm columns of 300 bodies collapse. A "
+              "calibration on the small heaps would have named the surface energy and lowered it to fit a test "
+              "artefact."]
         L += ["", "Table 3 values: " + "; ".join(f"{m}: " + ", ".join(f"{k} {v:g}" for k, v in r["table3"].items())
                                                 for m, r in rep["materials"].items()) + "."]
     else:
@@ -225,9 +244,16 @@ def write_markdown(out_dir: str, summary: dict, figs: list) -> None:
         for r in own["runs"]:
             L.append(f"| {r['flesh_strength_Pa'] / 1e6:g} | {r['G1_pct']:.1f} | {r['G2_pct']:.2f} | {r['flesh_fed_kg']:.3f} | "
                      f"{r['juice_kg']:.4f} | {r['seed_outlet_kg']:.4f} | {r['wall_s']:.0f} |")
-        L += ["", f"Prototype: G1 = {own['prototype_G1_pct']} %. The reduced drum (80 mm) gives the flesh a 35 mm axial "
-              "path and 0.5 s, so its absolute G1 is not the full machine's; the strength runs show which way the "
-              "named cause moves it, not a calibrated value."]
+        L += ["", f"Prototype: G1 = {own['prototype_G1_pct']} %. What the model gets wrong: almost no flesh reaches the "
+              "juice outlet, so what leaves at the seed outlet has nearly the feed's composition (80 % flesh). Causes, "
+              "in order of weight: (1) the reduced drum (80 mm) gives the flesh a 35 mm axial path and 0.5 s instead of "
+              "the machine's 850 mm, so few scraper passes break it before it leaves -- only the full configuration "
+              "(a GPU case) can remove this, and the reduced model's absolute G1 is not the machine's; (2) the flesh "
+              "bond strength, an assumption (0.2 MPa): at 0.2 MPa the largest bond normal force in the drum is "
+              "~1-1.5 N against ~2.5 N of tensile capacity and 44 bonds break in 0.5 s. Weakening it 4x sends 100x "
+              "more flesh through the screen and lowers G1 by 5 points: the cause acts in the right direction, but "
+              "closing the gap by tuning the strength in the reduced drum would hide cause (1) in a wrong strength, "
+              "so no calibrated value is claimed."]
     else:
         L += ["No runs found in the separator runs folder."]
     if "demo" in summary:
@@ -250,6 +276,8 @@ def main(argv=None):
     ap.add_argument("--repose-summary", default=os.path.join("experiments", "out", "repose_calibration", "summary.json"))
     ap.add_argument("--separator-runs", default=os.path.join("experiments", "out", "separator_strength"),
                     help="folder of experiments.separator --json outputs at 110/3/5 (one per flesh strength)")
+    ap.add_argument("--small-heaps", default=os.path.join("experiments", "out", "repose_paper.json"),
+                    help="angle_of_repose --all JSON of 150-body heaps, drawn beside the main ones")
     ap.add_argument("--run-repose", action="store_true", help="run the heap study first (about an hour of CPU)")
     ap.add_argument("--bodies", type=int, default=300, help="bodies per heap when running the study")
     args = ap.parse_args(argv)
@@ -266,7 +294,7 @@ def main(argv=None):
                "separator_model": own}
     if args.demo:
         summary["demo"] = demo(os.path.join(args.out, "demo_impact"))
-    figs = plot(args.out, sep, rows, repose)
+    figs = plot(args.out, sep, rows, repose, args.small_heaps)
     write_markdown(args.out, summary, figs)
     with open(os.path.join(args.out, "summary.json"), "w") as f:
         json.dump(summary, f, indent=1, default=float)

@@ -59,7 +59,7 @@ def run_one(sep_cache, cfg_name, d, seed, t, progress=True, segment=500):
     sep = sep_cache[key]
     design = make_design(d["speed"], d["gap"], d["angle"], cfg.dims, sep.system.dt.dtype)
     sep_d = replace(sep, system=set_design(sep.system, design), design=design)
-    n_steps = int(round(t / float(sep.system.dt)))
+    n_steps = int(np.ceil(round(t / float(sep.system.dt), 6) / segment)) * segment  # as separator.run
     bar = tqdm(total=n_steps, unit="step", disable=not progress, desc=name_of(d, seed))
     last = [0]
 
@@ -73,7 +73,7 @@ def run_one(sep_cache, cfg_name, d, seed, t, progress=True, segment=500):
     wall = time.perf_counter() - t0
     bar.close()
     res = outcomes_numpy(sep_d.system, state)
-    res.update({"design": d, "seed": seed, "time_s": t, "wall_s": wall, "spheres": sep.state.particles.capacity,
+    res.update({"design": d, "seed": seed, "time_s": t, "machine_time_s": n_steps * float(sep.system.dt), "wall_s": wall, "spheres": sep.state.particles.capacity,
                 "steps": n_steps, "broken_bonds": int(series["broken_bonds"][-1]),
                 "mean_compression_N": float(np.mean(series["compression_force"])),
                 "mean_scraper_force_N": float(np.mean(series["scraper_force"]))})
@@ -124,6 +124,13 @@ def report(results: dict, cfg_name: str, seeds, t: float) -> str:
         m = trends[(f, k)]
         ms = trends[(f, k + "_smooth")]
         lines.append(f"| {LABEL[f]} | {k} | {sym[s]} | {sym[m]} | {sym[ms]} | {'yes' if m == s else 'no'} |")
+    reps = [results[name_of(CENTRE, s_)] for s_ in seeds if name_of(CENTRE, s_) in results]
+    if len(reps) >= 2:
+        sd = {k: float(np.std([r[k] for r in reps], ddof=1)) for k in ("G1", "G2")}
+        lines += ["", f"Seed-to-seed scatter at the centre ({len(reps)} mixture plans): G1 "
+                  + ", ".join(f"{r['G1']:.2f}" for r in reps) + f" % (sd {sd['G1']:.2f}), G2 "
+                  + ", ".join(f"{r['G2']:.2f}" for r in reps) + f" % (sd {sd['G2']:.2f}). A one-seed change "
+                  f"smaller than 2 sqrt(2) sd ({2 * np.sqrt(2) * sd['G1']:.2f} % for G1) is within this scatter."]
     spans = {}
     for f, lv in LEVELS.items():
         g = [mean_of(dict(CENTRE, **{f: v}), "G1") for v in lv]
