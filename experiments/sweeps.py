@@ -117,13 +117,32 @@ def report(results: dict, cfg_name: str, seeds, t: float) -> str:
                          f"{mean_of(d, 'G2'):.2f} | {mean_of(d, 'G2_smooth'):.2f} | {mean_of(d, 'G2_fed'):.2f} | "
                          f"{mean_of(d, 'seed_outlet_mass'):.4f} | {mean_of(d, 'juice_mass'):.4f} | "
                          f"{mean_of(d, 'fed_mass'):.4f} | {mean_of(d, 'broken_bonds'):.0f} | {mean_of(d, 'wall_s'):.0f} |")
-    lines += ["", "## Trends against the paper (sign of the change from the low to the high level)", "",
-              "| factor | outcome | paper | model (hard) | model (smooth) | agrees |", "|---|---|---|---|---|---|"]
+    reps = [results[name_of(CENTRE, s_)] for s_ in seeds if name_of(CENTRE, s_) in results]
+    keys = ("G1", "G2", "G1_smooth", "G2_smooth")
+    sd = {k: float(np.std([r[k] for r in reps], ddof=1)) if len(reps) >= 2 else float("nan") for k in keys}
+    lines += ["", "## Trends against the paper (change from the low to the high level)", "",
+              "A change counts as resolved when it exceeds 2 sqrt(2) x the seed-to-seed standard deviation at the "
+              "centre (two single runs differing by more than their noise); without two centre seeds it is not judged. "
+              "A standard deviation from two or three seeds is itself uncertain by a factor ~2: read 'resolved' "
+              "as indicative.",
+              "", "| factor | outcome | paper | model hard: change | model smooth: change | resolved beyond seed "
+              "scatter (hard / smooth) | agrees (hard / smooth) |", "|---|---|---|---|---|---|---|"]
     sym = {1: "rises", -1: "falls", 0: "flat (<5 %)", None: "n/a"}
-    for (f, k), s in PAPER.items():
-        m = trends[(f, k)]
-        ms = trends[(f, k + "_smooth")]
-        lines.append(f"| {LABEL[f]} | {k} | {sym[s]} | {sym[m]} | {sym[ms]} | {'yes' if m == s else 'no'} |")
+
+    def judge(f, k):
+        lv = LEVELS[f]
+        v = [mean_of(dict(CENTRE, **{f: x}), k) for x in lv]
+        delta = v[-1] - v[0]
+        ok = np.isfinite(delta) and np.isfinite(sd[k]) and abs(delta) > 2 * np.sqrt(2) * sd[k] and delta != 0
+        return delta, bool(ok)
+
+    for (f, k), sgn in PAPER.items():
+        dh, rh = judge(f, k)
+        ds, rs = judge(f, k + "_smooth")
+        agree = lambda d, r: "yes" if r and np.sign(d) == sgn else ("no" if r else "unresolved")
+        lines.append(f"| {LABEL[f]} | {k} | {sym[sgn]} | {sym[trend([mean_of(dict(CENTRE, **{f: x}), k) for x in LEVELS[f]])]}"
+                     f" ({dh:+.2f}) | {sym[trend([mean_of(dict(CENTRE, **{f: x}), k + '_smooth') for x in LEVELS[f]])]}"
+                     f" ({ds:+.2f}) | {'yes' if rh else 'no'} / {'yes' if rs else 'no'} | {agree(dh, rh)} / {agree(ds, rs)} |")
     reps = [results[name_of(CENTRE, s_)] for s_ in seeds if name_of(CENTRE, s_) in results]
     if len(reps) >= 2:
         sd = {k: float(np.std([r[k] for r in reps], ddof=1)) for k in ("G1", "G2")}
