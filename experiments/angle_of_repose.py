@@ -171,6 +171,9 @@ def run_repose(material: str = "seed", bodies_count: int = 150, cylinder_radius:
         p = s.particles
         return float(np.max(np.where(np.asarray(p.active), np.linalg.norm(np.asarray(p.vel), axis=1), 0.0)))
 
+    # the factory feeds as fast as the inlet clears: ~130-180 bodies/s observed; 2x margin
+    t_pour_max = mix.n_pieces / 65.0 + 1.0
+
     def settle(system, state, t_min):
         t_end = None  # max_settle counts from the moment every body is in
         while True:
@@ -180,6 +183,10 @@ def run_repose(material: str = "seed", bodies_count: int = 150, cylinder_radius:
             if verbose:
                 print(f"  t={float(state.time):.3f} s  v_max={v:.4f} m/s  bodies in: {fed}", flush=True)
             if fed < mix.n_pieces:
+                if float(state.time) > t_pour_max:
+                    raise jaxdem.SimulationError(
+                        f"pour: only {fed} of {mix.n_pieces} bodies inserted by t = {float(state.time):.2f} s "
+                        f"(limit {t_pour_max:.2f} s): the fill reaches the inlet; use a taller tube or fewer bodies")
                 continue
             t_end = float(state.time) + max_settle if t_end is None else t_end
             if (float(state.time) >= t_min and v < settle_speed) or float(state.time) >= t_end:
