@@ -118,13 +118,14 @@ def run_repose(material: str = "seed", bodies_count: int = 150, cylinder_radius:
                lift_speed: float = 0.1, seed: int = 0, rolling_friction: float | None = None,
                flesh_rigid: bool = True, materials=None, dtype=jnp.float32, max_settle: float = 1.5,
                settle_speed: float = 5e-3, segment: int = 500, surface_energy_scale: float = 1.0,
-               verbose: bool = False) -> dict:
+               fill_packing: float = 0.5, verbose: bool = False) -> dict:
     """One cylinder-lifting test; returns the heap angle dict plus the run's settings.
 
     ``rolling_friction`` overrides the rolling friction of every particle-particle pair and
     ``surface_energy_scale`` scales their JKR surface energies (sensitivity knobs). The poured fill and the final heap settle until the largest sphere speed
     is below ``settle_speed`` (m/s) or ``max_settle`` seconds have passed since the last body
-    went in.
+    went in. ``fill_packing`` is the bulk packing fraction the inlet height is planned with (a
+    looser fill, e.g. at high rolling friction, needs a lower value or it reaches the inlet).
     """
     if material not in MEASURED_KEYS:
         raise jaxdem.ConfigError(f"material: one of {list(MEASURED_KEYS)}, got {material!r}")
@@ -142,7 +143,7 @@ def run_repose(material: str = "seed", bodies_count: int = 150, cylinder_radius:
     side = np.sqrt(2.0) * (cylinder_radius - 1e-3)
     # Pour: feed the bodies through an inlet inside the tube, above the expected fill (bulk
     # packing ~0.5), as fast as the inlet cells clear; the column never gets tall.
-    bulk = total / (0.5 * (frac * bodies.SEED_DENSITY + (1 - frac) * bodies.FLESH_DENSITY))
+    bulk = total / (fill_packing * (frac * bodies.SEED_DENSITY + (1 - frac) * bodies.FLESH_DENSITY))
     z_in = 1.3 * bulk / (np.pi * cylinder_radius ** 2) + 0.01
     cell_h = 2 * 9.1e-3 + 1e-3
     region = ((-side / 2, -side / 2, z_in), (side / 2, side / 2, z_in + cell_h))

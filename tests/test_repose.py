@@ -54,8 +54,10 @@ def test_measured_angles_are_the_papers():
 
 @pytest.mark.slow
 def test_small_seed_heap_angle_is_finite_and_grows_with_rolling_friction():
-    low = run_repose("seed", 150, cylinder_radius=0.03, lift_speed=0.1, rolling_friction=0.05)
-    high = run_repose("seed", 150, cylinder_radius=0.03, lift_speed=0.1, rolling_friction=0.6)
+    # the rolling friction 0.6 fill is loose: plan the inlet for a packing of 0.35 (at 0.5 the fill
+    # reached the inlet at 142 of 150 bodies)
+    low = run_repose("seed", 150, cylinder_radius=0.03, lift_speed=0.1, rolling_friction=0.05, fill_packing=0.35)
+    high = run_repose("seed", 150, cylinder_radius=0.03, lift_speed=0.1, rolling_friction=0.6, fill_packing=0.35)
     for res in (low, high):
         assert 10.0 < res["angle_deg"] < 60.0, res
     assert high["angle_deg"] > low["angle_deg"] + 2.0, (low["angle_deg"], high["angle_deg"])
