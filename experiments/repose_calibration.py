@@ -93,15 +93,22 @@ class Runner:
             k = self.key(res["material"], values)
             if k in self.done:
                 continue
-            ang, se, col = angle_of(res)
-            rec = {"key": k, "material": res["material"], "values": values, "angle_deg": ang, "se_deg": se,
-                   "column": col, "sectors_deg": res["sectors_deg"], "height_m": res["height"],
-                   "wall_time_s": res["wall_time_s"], "n_spheres": res["n_spheres"], "source": path}
-            with open(self.cache, "a") as f:
-                f.write(json.dumps(rec) + "\n")
-            self.done[k] = rec
+            self._store(k, res["material"], values, res, source=path)
             taken += 1
         return taken
+
+    def _store(self, k, material, values, res, source=None) -> dict:
+        """Cache one heap run's record (appended to the JSON-lines file)."""
+        ang, se, col = angle_of(res)
+        rec = {"key": k, "material": material, "values": values, "angle_deg": ang, "se_deg": se, "column": col,
+               "sectors_deg": res["sectors_deg"], "height_m": res["height"], "wall_time_s": res["wall_time_s"],
+               "n_spheres": res["n_spheres"]}
+        if source:
+            rec["source"] = source
+        with open(self.cache, "a") as f:
+            f.write(json.dumps(rec) + "\n")
+        self.done[k] = rec
+        return rec
 
     def key(self, material, values):
         return json.dumps([material, self.bodies, self.seed, {k: round(v, 6) for k, v in sorted(values.items())}])
@@ -116,13 +123,7 @@ class Runner:
         a, b = MATERIAL_PAIR[material]
         mats = mats.with_pair(a, b, **values)
         res = run_repose(material, self.bodies, seed=self.seed, materials=mats)
-        ang, se, col = angle_of(res)
-        rec = {"key": k, "material": material, "values": values, "angle_deg": ang, "se_deg": se, "column": col,
-               "sectors_deg": res["sectors_deg"], "height_m": res["height"], "wall_time_s": res["wall_time_s"],
-               "n_spheres": res["n_spheres"]}
-        with open(self.cache, "a") as f:
-            f.write(json.dumps(rec) + "\n")
-        self.done[k] = rec
+        rec = self._store(k, material, values, res)
         if self.verbose:
             print(json.dumps(rec), flush=True)
         return rec

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import resource
 import sys
 import time
@@ -46,7 +45,7 @@ def main(argv=None) -> int:
 
     from jaxdem.device import io as dio
     from jaxdem.device.outcomes import outcomes_numpy
-    from jaxdem.device.separator import CONFIGS, build_separator, run
+    from jaxdem.device.separator import CONFIGS, build_separator, run, whole_segment_steps
     from jaxdem.errors import ConfigError
 
     cfg = CONFIGS[a.config]
@@ -65,7 +64,7 @@ def main(argv=None) -> int:
     dt = float(sep.system.dt)
     every = max(1, int(round(a.snapshot_every / dt)))
     seg = max(1, min(a.segment, every))
-    n_steps = int(math.ceil(round(t_run / dt, 6) / seg)) * seg  # as separator.run: whole segments
+    n_steps = whole_segment_steps(t_run, dt, seg)
     snaps = [dio.snapshot(sep.state)]
     bar = tqdm(total=n_steps, unit="step", disable=a.no_progress, desc=f"{cfg.name} A={a.speed} B={a.gap} C={a.angle}")
     timing = {"first_segment_s": None}

@@ -50,7 +50,7 @@ def run_one(sep_cache, cfg_name, d, seed, t, progress=True, segment=500):
 
     from jaxdem.device.geometry import make_design
     from jaxdem.device.outcomes import outcomes_numpy
-    from jaxdem.device.separator import CONFIGS, build_separator, run, set_design
+    from jaxdem.device.separator import CONFIGS, build_separator, run, set_design, whole_segment_steps
     from jaxdem.pytree import replace
     cfg = CONFIGS[cfg_name]
     key = (cfg_name, seed)
@@ -59,7 +59,7 @@ def run_one(sep_cache, cfg_name, d, seed, t, progress=True, segment=500):
     sep = sep_cache[key]
     design = make_design(d["speed"], d["gap"], d["angle"], cfg.dims, sep.system.dt.dtype)
     sep_d = replace(sep, system=set_design(sep.system, design), design=design)
-    n_steps = int(np.ceil(round(t / float(sep.system.dt), 6) / segment)) * segment  # as separator.run
+    n_steps = whole_segment_steps(t, float(sep.system.dt), segment)
     bar = tqdm(total=n_steps, unit="step", disable=not progress, desc=name_of(d, seed))
     last = [0]
 

@@ -191,13 +191,6 @@ def flesh_bond_values(length, area, youngs: float, shear: float, sigma_c: float,
     return youngs * length / area, shear * length / area, np.full(length.shape, sigma_c), np.full(length.shape, tau_c)
 
 
-def damping_ratio_from_restitution(e: float) -> float:
-    """zeta = -beta(e) = -ln e / sqrt(ln^2 e + pi^2): the ratio of a linear dashpot whose free
-    decay per half period matches a restitution coefficient e (the contacts' damping rule)."""
-    le = np.log(min(max(float(e), 1e-6), 1.0))
-    return float(-le / np.sqrt(le * le + np.pi ** 2))  # -beta_from_restitution(e), on the host
-
-
 def critical_time_step(params: BondParams, particles, method: str = "eigen") -> float:
     """Largest stable time step of the bonded spheres (host side, s). Returns inf without bonds.
 
@@ -241,8 +234,8 @@ def critical_time_step(params: BondParams, particles, method: str = "eigen") -> 
     dist = np.linalg.norm(d, axis=1)
     area = np.pi * rb ** 2
     ib = 0.25 * np.pi * rb ** 4
-    limit = 2.0 * (np.sqrt(1.0 + zeta ** 2) - zeta)
     if method == "gershgorin":
+        limit = 2.0 * (np.sqrt(1.0 + zeta ** 2) - zeta)
         w2 = np.zeros(n)
         lim = np.full(n, np.inf)
         for a, b in ((i, j), (j, i)):

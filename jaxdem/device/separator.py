@@ -507,6 +507,12 @@ def _scan_segment(step_fn, system, state, n):
 _jit_segment = jax.jit(_scan_segment, static_argnums=(0, 3))
 
 
+def whole_segment_steps(machine_time: float, dt: float, segment: int) -> int:
+    """Steps for ``machine_time`` rounded up to whole segments: a shorter last segment would
+    compile the segment a second time (~1 min)."""
+    return int(math.ceil(round(machine_time / dt, 6) / segment)) * segment
+
+
 def run(sep: Separator, machine_time: float | None = None, segment: int = 200, callback=None, state: State | None = None,
         max_retries: int = 6):
     """Advance the device for ``machine_time`` s (default the config's; rounded up to whole
@@ -519,8 +525,7 @@ def run(sep: Separator, machine_time: float | None = None, segment: int = 200, c
     system = sep.system
     state = sep.state if state is None else state
     t = sep.config.machine_time if machine_time is None else float(machine_time)
-    # whole segments: a shorter last one would compile the segment a second time (~1 min)
-    n_steps = int(math.ceil(round(t / float(system.dt), 6) / segment)) * segment
+    n_steps = whole_segment_steps(t, float(system.dt), segment)
     series: dict = {}
     done = 0
     while done < n_steps:
