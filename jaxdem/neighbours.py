@@ -11,6 +11,10 @@
 * Periodic along x (``period`` > 0, the box's x length): positions are not wrapped; jax-md's
   cell hashing folds them into the box and the metric takes the nearest x image, so a pair
   across the seam is listed like any other. Parking then shifts along y (a free axis).
+* Spheres of one rigid body (``Particles.body`` >= 0, fixed per slot for the whole run) never
+  touch each other, so ``groups`` (the body of every slot, static) masks them out of the list
+  (jax-md's ``custom_mask_function``): a seed's 13 clump members would otherwise fill up to 12
+  slots of each member's row, every one of them skipped by the pair stage.
 * When a rebuild changes the list, the per-slot contact history (tangential spring etc.) is
   moved to the new slot of the same partner (``remap_history``): it survives rebuilds.
 """
@@ -35,6 +39,7 @@ class NeighbourSpec:
     skin: float  # extra distance; the list is valid until a particle moves skin/2
     capacity_multiplier: float = 1.5
     period: float = 0.0  # x period (m): 0 free space, else equal to the box's x length
+    groups: tuple = ()  # (N,) rigid body of each slot (-1: none); () lists every pair
 
     @property
     def box(self) -> np.ndarray:
@@ -63,10 +68,27 @@ class NeighbourSpec:
 
         return displacement
 
+    def same_body_mask(self):
+        """``mask(idx) -> idx`` for jax-md: candidates of the same rigid body as the row's sphere
+        replaced by the sentinel N (None without ``groups``). Shapes: idx (N, C) int32."""
+        if not self.groups:
+            return None
+        g = np.asarray(self.groups + (-1,), np.int32)  # the sentinel slot N belongs to no body
+
+        def mask(idx):
+            n = idx.shape[0]
+            table = jnp.asarray(g)
+            own = table[:n, None]
+            same = (own >= 0) & (table[idx] == own)
+            return jnp.where(same, n, idx)
+
+        return mask
+
     def make(self):
         displacement = self.displacement()
         return partition.neighbor_list(displacement, jnp.asarray(self.box), self.cutoff, dr_threshold=self.skin,
                                        capacity_multiplier=self.capacity_multiplier,
+                                       custom_mask_function=self.same_body_mask(),
                                        format=partition.NeighborListFormat.Dense)
 
     def park_positions(self, n: int) -> np.ndarray:

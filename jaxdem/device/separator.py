@@ -492,15 +492,27 @@ def device_params(design: Design, dims: Dimensions, materials: MaterialTable, wa
                         steel_walls=tuple(k for k, w in enumerate(walls) if w.material == steel))
 
 
-def size_neighbours(system: System, state: State, spacing: float) -> State:
-    """Neighbour list (and cell list) sized for a dense packing of every slot at ``spacing``:
-    the run starts empty (everything is fed later), so the initial allocation would be too small
-    and every growth would re-allocate and re-compile."""
-    n = state.particles.capacity
-    lo, hi = np.asarray(system.lo), np.asarray(system.hi)
+def sizing_lattice(n: int, spacing: float, box, period: float = 0.0) -> np.ndarray:
+    """(n, 3) points of a simple cubic lattice of ``spacing`` centred in ``box`` (3,): the dense
+    packing the neighbour and cell lists are sized for. Along a periodic x (``period`` > 0) the
+    lattice spans at most whole periods' worth of columns that fit, so it never folds onto
+    itself (a folded lattice doubles the occupancy and the list width)."""
+    box = np.asarray(box, float)
     side = int(math.ceil(n ** (1.0 / 3.0))) + 1
-    g = np.stack(np.meshgrid(*[np.arange(side)] * 3, indexing="ij"), -1).reshape(-1, 3)[:n] * spacing
-    g = g + 0.5 * (hi - lo - g.max(0))[None, :]
+    nx = min(side, max(int(math.floor(period / spacing)), 1)) if period else side
+    nyz = int(math.ceil(math.sqrt(n / nx))) + 1
+    k = np.arange(n)
+    g = np.stack([k % nx, (k // nx) % nyz, k // (nx * nyz)], 1) * spacing
+    return g + 0.5 * (box - g.max(0))[None, :]
+
+
+def size_neighbours(system: System, state: State, spacing: float) -> State:
+    """Neighbour list (and cell list) sized for a dense packing of every slot at ``spacing``
+    (``sizing_lattice``): the run starts empty (everything is fed later), so the initial
+    allocation would be too small and every growth would re-allocate and re-compile."""
+    n = state.particles.capacity
+    box = np.asarray(system.hi) - np.asarray(system.lo)
+    g = sizing_lattice(n, spacing, box, system.neighbour.period)
     nbrs = system.allocate(jnp.asarray(g, system.lo.dtype))
     p = state.particles
     nbrs = nbrs.update(search_positions(p.pos, p.active, system.lo, system.park))
