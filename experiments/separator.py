@@ -23,7 +23,7 @@ import jax
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--config", choices=("slice", "reduced", "full", "drum3"), default="slice",
+    ap.add_argument("--config", choices=("slice", "slice-axial", "reduced", "full", "drum3"), default="slice",
                     help="slice: the production model (periodic axial slice); reduced: 80 mm drum; full: 1150 mm; drum3: the slice's non-periodic check")
     ap.add_argument("--speed", type=float, default=110.0, help="A, roller speed (r/min)")
     ap.add_argument("--gap", type=float, default=3.0, help="B, scraper-screen gap (mm)")
@@ -40,6 +40,8 @@ def main(argv=None) -> int:
                     help="flesh bond shear strength tau_c (Pa); default: equal to sigma_c")
     ap.add_argument("--g1-basis", choices=("product", "outlet"), default=None,
                     help="which G1 is reported as G1 (both are always in the JSON); default: the config's")
+    ap.add_argument("--cohesion-scale", type=float, default=None,
+                    help="x Table 3's JKR surface energy of flesh-flesh and seed-flesh (default: as printed)")
     ap.add_argument("--float64", action="store_true")
     ap.add_argument("--json", action="store_true", help="print the outcomes as JSON")
     ap.add_argument("--no-progress", action="store_true")
@@ -63,7 +65,8 @@ def main(argv=None) -> int:
         if a.feed_mass is not None:
             cfg = dataclasses.replace(cfg, feed_mass=a.feed_mass)
         case = Case(speed=a.speed, gap=a.gap, angle=a.angle, plan=a.seed, flesh_strength=a.flesh_strength,
-                    flesh_shear_strength=a.flesh_shear_strength, time=a.time, config=a.config)
+                    flesh_shear_strength=a.flesh_shear_strength, time=a.time, config=a.config,
+                    cohesion_scale=a.cohesion_scale)
         doc = run_case(case, cfg, out=a.out, snapshot_every=a.snapshot_every, segment=a.segment,
                        progress=not a.no_progress, dtype=jnp.float64 if a.float64 else jnp.float32)
     except ConfigError as e:

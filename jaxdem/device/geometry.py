@@ -94,6 +94,7 @@ class Dimensions:
     periodic: bool = False  # an axial slice periodic along x (module docstring)
     helix_segments: int = 1  # helical blade segments per period (periodic slice only)
     axial_path: float = 0.850  # m, inlet-to-outlet path of the machine (1150 - 300 mm); periodic slice
+    rows_along_axis: bool = False  # hole rows run along the axis (else round the circumference)
 
     @property
     def circumferential_pitch(self) -> float:
@@ -104,9 +105,28 @@ class Dimensions:
         return self.circumferential_pitch * math.sqrt(3.0) / 2.0
 
     @property
+    def rows_around(self) -> int:
+        """Hole rows round the circumference when the rows run along the axis: the even number
+        nearest to 2 pi R_s / (p sqrt(3) / 2), p the hole pitch along a row (``circumferential_pitch``)."""
+        return 2 * max(1, round(math.pi * self.screen_radius / self.row_pitch))
+
+    @property
+    def row_spacing_around(self) -> float:
+        """Arc length (m) between neighbouring rows that run along the axis."""
+        return 2.0 * math.pi * self.screen_radius / self.rows_around
+
+    @property
+    def axial_period(self) -> float:
+        """Axial period (m) of the hole pattern: two rows (rows round the circumference) or one
+        hole pitch (rows along the axis)."""
+        return self.circumferential_pitch if self.rows_along_axis else 2.0 * self.row_pitch
+
+    @property
     def open_area(self) -> float:
         """Open-area fraction of the perforated screen."""
-        return math.pi * self.hole_diameter ** 2 / 4.0 / (self.circumferential_pitch * self.row_pitch)
+        cell = (self.circumferential_pitch * self.row_spacing_around if self.rows_along_axis
+                else self.circumferential_pitch * self.row_pitch)
+        return math.pi * self.hole_diameter ** 2 / 4.0 / cell
 
     @property
     def outlet_x(self) -> float:
@@ -122,7 +142,7 @@ class Dimensions:
             v = getattr(self, f.name)
             if f.name == "outlet_margin":
                 ok = v >= 0
-            elif f.name == "periodic":
+            elif f.name in ("periodic", "rows_along_axis"):
                 ok = isinstance(v, bool)
             elif f.name == "helix_segments":
                 ok = isinstance(v, int) and v >= 1
@@ -136,7 +156,7 @@ class Dimensions:
         if self.shaft_radius + self.pad_height >= self.screen_radius:
             raise ConfigError("dimensions.shaft_radius: shaft + pad must fit inside the screen radius")
         if self.periodic:
-            period = 2.0 * self.row_pitch
+            period = self.axial_period
             k = self.length / period
             if abs(k - round(k)) > 1e-9 or round(k) < 1:
                 raise ConfigError(f"dimensions.length: a periodic slice must be a whole number of the hole pattern's "
@@ -152,11 +172,31 @@ class Dimensions:
         """Distance (m, on the unrolled screen) from the radial projection of the point x (3,) to the
         nearest hole centre. Rows j sit at x_j = (j + 1/2) p_x; row j's holes at arc length
         s = (j mod 2) p/2 + k p; the two rows either side of x are checked (that finds the nearest
-        centre of a triangular lattice)."""
+        centre of a triangular lattice).
+
+        ``rows_along_axis``: the same lattice turned by 90 deg on the unrolled screen: rows j at
+        arc length s_j = (j + 1/2) q (q = ``row_spacing_around``, an even number of rows, so the
+        pattern closes round the screen), row j's holes at x = (j mod 2) p/2 + k p. Then every
+        circumferential line meets a hole within two rows; with rows round the circumference
+        a sphere sliding round at an x between two rows (more than d/2 from both) never does."""
         p, px, rs = self.circumferential_pitch, self.row_pitch, self.screen_radius
         yy, zz = x[1], x[2]
         on_axis = (yy * yy + zz * zz) <= 0
         s = rs * jnp.arctan2(jnp.where(on_axis, 1.0, zz), jnp.where(on_axis, 1.0, yy))
+        if self.rows_along_axis:
+            q = self.row_spacing_around
+            circ = 2.0 * math.pi * rs
+            u = jnp.mod(s, circ) / q - 0.5
+            j0 = jnp.floor(u)
+            best = jnp.inf
+            for dj in (0.0, 1.0):
+                j = j0 + dj
+                sj = (j + 0.5) * q
+                off = jnp.where(jnp.mod(j, 2.0) > 0.5, 0.5 * p, 0.0)
+                xk = off + p * jnp.round((x[0] - off) / p)
+                ds = jnp.mod(s - sj + 0.5 * circ, circ) - 0.5 * circ
+                best = jnp.minimum(best, (x[0] - xk) ** 2 + ds ** 2)
+            return jnp.sqrt(best)
         u = x[0] / px - 0.5
         j0 = jnp.floor(u)
         best = jnp.inf

@@ -169,7 +169,14 @@ VALIDATION_LENGTH = 3 * SLICE_LENGTH
 VALIDATION = dataclasses.replace(
     SLICE, name="drum3", g1_basis="product", feed_mass=SLICE.feed_mass * 3,
     dims=Dimensions(length=VALIDATION_LENGTH, inlet_length=VALIDATION_LENGTH - 0.005, chute_height=0.120))
-CONFIGS = {"slice": SLICE, "full": FULL, "reduced": REDUCED, "drum3": VALIDATION}
+#: The slice with the hole rows along the axis (``Dimensions.rows_along_axis``): three axial
+#: periods (27.2 mm, 0.236 kg), the same open area, no circumferential line without holes.
+_AXIAL_DIMS = dataclasses.replace(_SLICE_DIMS, rows_along_axis=True)
+SLICE_AXIAL_LENGTH = 3 * _AXIAL_DIMS.axial_period
+SLICE_AXIAL = dataclasses.replace(
+    SLICE, name="slice-axial", feed_mass=FULL_FEED_MASS * SLICE_AXIAL_LENGTH / FULL_LENGTH,
+    dims=dataclasses.replace(_AXIAL_DIMS, length=SLICE_AXIAL_LENGTH, inlet_length=SLICE_AXIAL_LENGTH))
+CONFIGS = {"slice": SLICE, "full": FULL, "reduced": REDUCED, "drum3": VALIDATION, "slice-axial": SLICE_AXIAL}
 
 
 # ---------------------------------------------------------------- pytrees
@@ -620,4 +627,3 @@ def run(sep: Separator, machine_time: float | None = None, segment: int = 200, c
     n_steps = whole_segment_steps(t, float(sep.system.dt), segment)
     return drive(sep.system, state, n_steps, segment, callback, sep.step, max_retries, observe=diagnostics,
                  host_check=check_balance)
-
