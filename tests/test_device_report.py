@@ -51,3 +51,13 @@ def test_table_numbers_come_from_the_records():
     j = next(s for s in sec["sweeps"] if s["factor"] == "speed" and s["key"] == "G1")
     assert j["resolved"] and j["delta"] == pytest.approx(-7.0)
     json.dumps(sec, allow_nan=False)
+
+
+def test_hole_pattern_comparison_is_paired_by_plan_and_judged_against_the_scatter():
+    ax = dict(_rec(110, 3, 5, 1, 5e3, 4.5), name="ax", config="slice-axial")
+    sec = report.sections(RECS + [ax])
+    assert sec["holes"] == [dict(sec["holes"][0], plan=1, G1_product=4.5, baseline_G1_product=4.0)]
+    assert report.provisional_strength(RECS + [ax]) == 5e3  # the check run stays out of the scan
+    assert "within twice the scatter" in report.markdown(RECS + [ax])  # 0.5 against sd 1.0
+    far = dict(ax, G1_product=40.0)
+    assert "beyond twice the scatter" in report.markdown(RECS + [far])

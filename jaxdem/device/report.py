@@ -140,6 +140,17 @@ def sections(records) -> dict:
                                    "G1_product": r.get("G1_product"), "G2_product": r.get("G2_product"),
                                    "baseline_G1_product": ref.get("G1_product") if ref else None,
                                    "baseline_G2_product": ref.get("G2_product") if ref else None})
+    out["holes"] = []
+    axial = [r for r in records if r.get("config") == "slice-axial" and _design(r) == CENTRE
+             and r["design"].get("cohesion_scale") is None]
+    for r in sorted(axial, key=lambda r: (_strength(r), r["design"]["plan"])):
+        ref = base.get((_strength(r), r["design"]["plan"]))
+        out["holes"].append({"strength_Pa": _strength(r), "plan": r["design"]["plan"],
+                             "G1_product": r.get("G1_product"), "G2_product": r.get("G2_product"),
+                             "juice_flesh_fraction": r["juice_kg"]["flesh"] / r["fed_kg"]["flesh"],
+                             "baseline_G1_product": ref.get("G1_product") if ref else None,
+                             "baseline_juice_flesh_fraction": (ref["juice_kg"]["flesh"] / ref["fed_kg"]["flesh"]
+                                                               if ref else None)})
     out["validation"] = []
     for r in records:
         if r.get("config") != "drum3":
@@ -211,6 +222,30 @@ def markdown(records, figures: dict | None = None) -> str:
         for x in sec["sensitivity"]:
             lines.append(f"| {x['cohesion_scale']:g} | {x['strength_Pa']:.3g} | {x['plan']} | {_fmt(x['G1_product'])} | "
                          f"{_fmt(x['G2_product'])} | {_fmt(x['baseline_G1_product'])} | {_fmt(x['baseline_G2_product'])} |")
+    if sec.get("holes"):
+        h = sec["holes"]
+        lines += ["", "## Hole rows along the axis (`slice-axial`) against rows round the circumference (`slice`)", "",
+                  "With rows round the circumference (the default pattern) a sphere sliding round the screen at an "
+                  "axial position between two rows never comes over a hole; with the same 60-degree pattern turned "
+                  "by 90 deg every circumferential line meets holes. Same open area, same load per metre.", "",
+                  "| sigma_c (Pa) | plan | slice-axial G1 product % | G2 % | flesh sieved | slice G1 product % (same plan) "
+                  "| flesh sieved |", "|---|---|---|---|---|---|---|"]
+        for x in h:
+            bj = x["baseline_juice_flesh_fraction"]
+            lines.append(f"| {x['strength_Pa']:.3g} | {x['plan']} | {_fmt(x['G1_product'])} | {_fmt(x['G2_product'])} | "
+                         f"{_fmt(100 * x['juice_flesh_fraction'], 1)} % | {_fmt(x['baseline_G1_product'])} | "
+                         f"{'n/a' if bj is None else _fmt(100 * bj, 1) + ' %'} |")
+        g_ax = _stats([x["G1_product"] for x in h])
+        g_sl = _stats([x["baseline_G1_product"] for x in h if x["baseline_G1_product"] is not None])
+        lines += ["", f"Mean G1 product: slice-axial {_fmt(g_ax[0])} % (sd {_fmt(g_ax[1])}, n = {g_ax[2]}), slice "
+                      f"{_fmt(g_sl[0])} % (sd {_fmt(g_sl[1])}, n = {g_sl[2]})."]
+        scan = {row["strength_Pa"]: row for row in sec["scan"]}
+        ref = scan.get(h[0]["strength_Pa"])
+        if ref is not None and ref["G1_product"]["sd"] is not None and g_ax[0] is not None and g_sl[0] is not None:
+            d, sd, n = g_ax[0] - g_sl[0], ref["G1_product"]["sd"], ref["G1_product"]["n"]
+            lines.append(f"Difference {_fmt(d)} points against the slice's plan-to-plan sd {_fmt(sd)} ({n} plans at "
+                         f"{h[0]['strength_Pa']:.3g} Pa): " + ("within twice the scatter: the hole pattern's orientation "
+                         "is not what holds the flesh back." if abs(d) <= 2 * sd else "beyond twice the scatter."))
     if sec.get("validation"):
         lines += ["", "## The slice against a non-periodic drum three slices long (drum3)", "",
                   "| time (s) | sigma_c (Pa) | drum3 flesh through the screen (kg/m^2) | slice (mean, sd) | "
