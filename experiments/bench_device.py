@@ -1,15 +1,16 @@
 """Device benchmark: the production slice's step on a loaded bed, whole and per stage.
 
-    python -m experiments.bench_device [--load-time 0.4] [--timed 1000] [--widths 0,75] \
+    python -m experiments.bench_device [--load-time 0.4] [--timed 1000] \
         [--out experiments/results/bench/device_slice.json]
 
 Builds the slice at the centre (110 r/min, 3 mm, 5 deg, plan 0, float32), runs the feed for
-``--load-time`` s (the whole 0.273 kg is in by 0.4 s) and then times ``--timed`` steps of the
-production step (mixture + device) from that loaded state, once per neighbour-list width in
-``--widths`` (0: the width the build sizes; any other K: the list reallocated to that width, e.g.
-75, the width the build used to give). Stage timings (best of 20 jitted calls on the loaded
+``--load-time`` s through the production driver (the whole 0.273 kg is in by 0.4 s), runs two
+more segments through the driver (so a list that overflows on the loaded bed is reallocated as
+in production, outside the timing), then times ``--timed`` steps of the production step
+(mixture + device) in jitted segments. Stage timings (best of 20 jitted calls on the loaded
 state): forced jax-md rebuild, pair forces, wall forces, device bookkeeping; and how many of the
-timed steps rebuilt the list. Particle-steps/s count active spheres.
+timed steps rebuilt the list. Particle-steps/s count active spheres. ``error_bits`` != 0 means
+the timed part overflowed its list (its figure is then not valid).
 """
 from __future__ import annotations
 
@@ -26,7 +27,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdem.device import separator as sep_mod
-from jaxdem.engine import reallocate
 from jaxdem.forces import pair_forces, wall_forces
 from jaxdem.neighbours import search_positions
 
@@ -53,32 +53,40 @@ def stages(sep, state) -> dict:
                                                           period=system.neighbour.period)[0]),
         "wall_forces_ms": 1e3 * _best(lambda: wall_forces(system.wall_law, system.walls, p, system.materials,
                                                           state.wall_hist, state.time, system.dt)[0]),
-        "device_update_ms": 1e3 * _best(lambda: sep_mod.device_update(system, state).particles.pos),
+        "device_update_ms": 1e3 * _best(lambda: jax.tree_util.tree_leaves(
+            (sep_mod.device_update(system, state).particles, sep_mod.device_update(system, state).extra))),
     }
 
 
 def timed_steps(sep, state, n: int, segment: int) -> dict:
+    """``n`` steps through the production driver (a list that overflows is reallocated and the
+    segment re-run, as in a production run), each segment timed; the step cost is the median
+    segment (segments that reallocated include a compilation). Then one jitted segment from the
+    final state counts the list rebuilds."""
     system = sep.system
+    marks, widths = [time.perf_counter()], [int(state.nbrs.idx.shape[1])]
+
+    def on_segment(s, done):
+        marks.append(time.perf_counter())
+        widths.append(int(s.nbrs.idx.shape[1]))
+
+    t0 = time.perf_counter()
+    state, _ = sep_mod.run(sep, machine_time=n * float(system.dt), segment=segment, state=state, callback=on_segment)
+    wall = time.perf_counter() - t0
+    seg_s = np.diff(marks)
+    ms = 1e3 * float(np.median(seg_s)) / segment
 
     def body(c, _):
         nxt = sep.step(system, c)
         return nxt, jnp.any(nxt.nbrs.idx != c.nbrs.idx)
 
-    seg = jax.jit(lambda s: jax.lax.scan(body, s, None, length=segment))
-    t = time.perf_counter()
-    s, _ = jax.block_until_ready(seg(state))
-    compile_s = time.perf_counter() - t
-    rebuilds, t = 0, time.perf_counter()
-    for _ in range(n // segment):
-        s, ch = jax.block_until_ready(seg(s))
-        rebuilds += int(ch.sum())
-    wall = time.perf_counter() - t
-    steps = segment * (n // segment)
+    s, changed = jax.block_until_ready(jax.jit(lambda s: jax.lax.scan(body, s, None, length=segment))(state))
+    rebuilds = int(changed.sum())
     active = int(np.asarray(state.particles.active).sum())
-    return {"neighbour_width": int(state.nbrs.idx.shape[1]), "active_spheres": active, "steps": steps,
-            "wall_s": wall, "first_segment_s": compile_s, "ms_per_step": 1e3 * wall / steps,
-            "particle_steps_per_s": active * steps / wall, "rebuilds": rebuilds,
-            "steps_per_rebuild": steps / max(rebuilds, 1), "error_bits": int(s.error), **stages(sep, state)}
+    return {"neighbour_width": widths[-1], "widths_seen": sorted(set(widths)), "active_spheres": active,
+            "steps": int(segment * len(seg_s)), "wall_s": wall, "segment_s": [float(x) for x in seg_s],
+            "ms_per_step": ms, "particle_steps_per_s": active / (1e-3 * ms), "rebuilds": rebuilds,
+            "steps_per_rebuild": segment / max(rebuilds, 1), "error_bits": int(s.error), **stages(sep, state)}
 
 
 def main(argv=None) -> int:
@@ -86,7 +94,6 @@ def main(argv=None) -> int:
     ap.add_argument("--load-time", type=float, default=0.4)
     ap.add_argument("--timed", type=int, default=1000)
     ap.add_argument("--segment", type=int, default=200)
-    ap.add_argument("--widths", default="0,75", help="comma-separated list widths K (0: as built)")
     ap.add_argument("--out", default="experiments/results/bench/device_slice.json")
     a = ap.parse_args(argv)
     sep = sep_mod.build_separator(sep_mod.SLICE, 110.0, 3.0, 5.0, plan=0)
@@ -94,14 +101,8 @@ def main(argv=None) -> int:
     state, _ = sep_mod.run(sep, machine_time=a.load_time, segment=a.segment)
     fill_s = time.perf_counter() - t
     fill_steps = int(state.step)
-    runs = []
-    for k in (int(w) for w in a.widths.split(",")):
-        s = state
-        if k and k != s.nbrs.idx.shape[1]:
-            s = reallocate(sep.system, s)
-            s = reallocate(sep.system, s, extra_capacity=max(k - s.nbrs.idx.shape[1], 0))
-        runs.append(timed_steps(sep, s, a.timed, a.segment))
-        print(json.dumps(runs[-1]), flush=True)
+    runs = [timed_steps(sep, state, a.timed, a.segment)]
+    print(json.dumps(runs[-1]), flush=True)
     res = {"case": "slice, centre 110 r/min / 3 mm / 5 deg, plan 0, float32", "host": platform.node(),
            "cpus": os.cpu_count(), "affinity": len(os.sched_getaffinity(0)), "backend": jax.default_backend(),
            "jax": jax.__version__, "load_time_s": a.load_time, "fill": {"steps": fill_steps, "wall_s": fill_s},

@@ -20,30 +20,25 @@ def _g(v, digits=3) -> str:
 
 def device_section(d: dict) -> str:
     runs = d["runs"]
-    built = [r for r in runs if r["neighbour_width"] == d["built_width"]]
     lines = [
         f"Case: {d['case']}; {d['spheres']} sphere slots, dt {_g(d['dt_s'])} s, skin {1e3 * d['skin_m']:.2f} mm, "
         f"cutoff {1e3 * d['cutoff_m']:.2f} mm; loaded bed after {d['load_time_s']:g} s of feed "
         f"({d['fill']['steps']} steps in {d['fill']['wall_s']:.0f} s). Backend {d['backend']}, jax {d['jax']}, "
         f"{d['affinity']} of {d['cpus']} cores available to the process; peak RSS {d['peak_rss_mb']:.0f} MB.",
         "",
-        "    python -m experiments.bench_device --widths " + ",".join(str(r["neighbour_width"]) for r in runs),
+        "    python -m experiments.bench_device",
         "",
         "| list width K | active spheres | ms/step | particle-steps/s | steps per rebuild | rebuild (ms) | pair forces (ms) "
         "| wall forces (ms) | device stage (ms) |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in runs:
-        tag = " (as built)" if r["neighbour_width"] == d["built_width"] else ""
-        lines.append(f"| {r['neighbour_width']}{tag} | {r['active_spheres']} | {r['ms_per_step']:.2f} | "
+        tag = "" if r["neighbour_width"] == d["built_width"] else f" (built {d['built_width']}, reallocated on overflow)"
+        bad = "" if not r["error_bits"] else " **(list overflowed: not valid)**"
+        lines.append(f"| {r['neighbour_width']}{tag}{bad} | {r['active_spheres']} | {r['ms_per_step']:.2f} | "
                      f"{_g(r['particle_steps_per_s'])} | {r['steps_per_rebuild']:.1f} | {r['rebuild_ms']:.1f} | "
                      f"{r['pair_forces_ms']:.2f} | {r['wall_forces_ms']:.2f} | {r['device_update_ms']:.2f} |")
-    if built and len(runs) > 1:
-        b = built[0]
-        for r in runs:
-            if r is not b:
-                lines += ["", f"The built width K = {b['neighbour_width']} runs the loaded step "
-                              f"{r['ms_per_step'] / b['ms_per_step']:.2f}x faster than K = {r['neighbour_width']}."]
+    for b in runs:
         share = b["rebuild_ms"] / b["steps_per_rebuild"] / b["ms_per_step"]
         lines += ["", f"At K = {b['neighbour_width']} the jax-md rebuild, amortised over "
                       f"{b['steps_per_rebuild']:.1f} steps, is {100 * share:.0f} % of the step."]

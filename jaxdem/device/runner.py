@@ -143,6 +143,8 @@ def run_case(case: Case, config: SeparatorConfig | None = None, out: str | Path 
     res["performance"] = {"spheres": n, "steps": n_steps, "dt_s": dt, "wall_s": wall, "build_s": build_s,
                           "first_segment_s": timing.get("first_segment_s"), "steps_per_s": sps,
                           "particle_steps_per_s": sps * n,
+                          "neighbour_width": {"built": int(sep.state.nbrs.idx.shape[1]),
+                                              "final": int(state.nbrs.idx.shape[1])},
                           "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
                           "device": str(jax.devices()[0])}
     design = {"speed_rpm": case.speed, "gap_mm": case.gap, "angle_deg": case.angle, "plan": case.plan,
