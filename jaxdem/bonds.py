@@ -49,7 +49,13 @@ kn = E L / A, ks = G L / A with the flesh moduli of the seed paper's Table 2 (E 
 G = 1.55 MPa), bond length L and area A, so that a simple-cubic lattice of bonds at spacing L
 reproduces E and G of the tissue; sigma_c = tau_c = 0.2 MPa, an assumption (the paper gives no
 strength): a failure strain sigma_c / E of about 4 %, within the few-percent range of fruit
-parenchyma in compression; zeta from the flesh-flesh restitution 0.1 (Table 3), zeta = -beta(e).
+parenchyma in compression; damping ratio zeta = 0.1 (``bodies.FLESH_BOND_DAMPING``), assumed:
+the paper gives none, and the contacts' rule zeta = -beta(e) from the flesh-flesh restitution
+would give 0.59 (``bodies``' module docstring gives the reasons for the smaller value).
+
+In the composed step this is the module ``MODULE`` (``modules``): phase 2 lists the intact
+bonds' partners in ``State.exclude`` (``exclusions``), phase 3 adds ``bond_forces`` (not in the
+initial evaluation: an unloaded bond state holds no loads).
 """
 from __future__ import annotations
 
@@ -58,13 +64,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from .contact.base import safe_norm
+from . import modules
 from .errors import ConfigError
 from .pytree import pytree_dataclass, replace, static_field
 
 
 @pytree_dataclass
 class BondParams:
-    """Topology and constants of B bonds (shapes (B,)); ``System.extra['bonds']``."""
+    """Topology and constants of B bonds (shapes (B,)); ``mixture.bonds_params(system)``."""
 
     i: jnp.ndarray  # (B,) int32 first sphere (sentinel N for padding)
     j: jnp.ndarray  # (B,) int32 second sphere
@@ -85,7 +92,7 @@ class BondParams:
 
 @pytree_dataclass
 class BondState:
-    """Loads and status of the bonds, plus this step's diagnostics; ``State.extra['bonds']``."""
+    """Loads and status of the bonds, plus this step's diagnostics; ``mixture.bonds_state(system, state)``."""
 
     fn: jnp.ndarray  # (B,) normal force, positive = compression
     fs: jnp.ndarray  # (B, 3) shear force on i
@@ -547,3 +554,26 @@ def fragment_labels(params: BondParams, bstate: BondState, active, n: int, itera
         new = jnp.minimum(labels, low)
         labels = new[new]
     return labels
+
+
+# ---------------------------------------------------------------- the module
+
+def _init(params: BondParams, particles) -> BondState:
+    """Unloaded bonds, intact except the padding ones (sentinel i = N)."""
+    n = particles.capacity
+    return initial_bond_state(params.count, particles.pos.dtype, jnp.where(params.i < n, 1.0, 0.0))
+
+
+def _exclude(params: BondParams, bstate: BondState, exclude, ctx):
+    return exclusions(params, bstate, exclude.shape[0], exclude.shape[1])
+
+
+def _update(params: BondParams, bstate: BondState, particles, ctx):
+    if not ctx.advance:  # the initial evaluation: incremental loads start from the stored (unloaded) state
+        z = jnp.zeros_like(particles.pos)
+        return z, z, bstate
+    return bond_forces(params, bstate, particles, ctx.dt, ctx.state.step + 1)
+
+
+#: The bonds in the composed step (``modules``): parameters ``BondParams``, state ``BondState``.
+MODULE = modules.module(init=_init, exclude=_exclude, update=_update)

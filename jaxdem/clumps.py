@@ -25,6 +25,14 @@ stands for (``ellipsoid_mass_properties``) when the spheres only model the conta
 
 Shapes: N sphere slots, B body slots (static); inactive bodies keep their state. Members of a
 body are active together.
+
+In the composed step this is the module ``MODULE`` (``modules``), last in the tuple because it
+makes the members follow their bodies and the bodies follow what other modules did to their
+members: phase 0 switches on a body whose members were switched on (the factory: at the
+members' velocity, no spin), phase 1 kicks and drifts the bodies and places the members,
+phase 3b sums the members' loads onto the bodies (``body_loads``), phase 4 kicks and places
+again, phase 6 switches off a body none of whose members is active any more (the device's
+outlets), with no velocity or angular momentum.
 """
 from __future__ import annotations
 
@@ -32,13 +40,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import modules
 from .errors import ConfigError
 from .pytree import pytree_dataclass, replace
 
 
 @pytree_dataclass
 class ClumpParams:
-    """Constant description of the bodies; ``System.extra['clumps']``."""
+    """Constant description of the bodies; ``mixture.clumps_params(system)``."""
 
     body: jnp.ndarray  # (N,) int32 body of each sphere, B for spheres that are not in a clump
     offset: jnp.ndarray  # (N, 3) body-frame offset of each member from its body's centre of mass
@@ -52,7 +61,7 @@ class ClumpParams:
 
 @pytree_dataclass
 class ClumpState:
-    """Rigid-body state of the bodies; ``State.extra['clumps']``."""
+    """Rigid-body state of the bodies; ``mixture.clumps_state(system, state)``."""
 
     pos: jnp.ndarray  # (B, 3) centre of mass
     quat: jnp.ndarray  # (B, 4) unit quaternion (w, x, y, z), body -> world
@@ -303,3 +312,57 @@ def activate(params: ClumpParams, cs: ClumpState, mask, pos, quat, vel):
                    vel=jnp.where(m, vel, cs.vel), angmom=jnp.where(m, 0.0, cs.angmom),
                    force=jnp.where(m, 0.0, cs.force), torque=jnp.where(m, 0.0, cs.torque),
                    active=cs.active | mask)
+
+
+# ---------------------------------------------------------------- the module
+
+def members_active(params: ClumpParams, p) -> jnp.ndarray:
+    """(B,) bool: some member of the body is active."""
+    nb = params.count
+    seg = jnp.where(member_mask(params), params.body, nb)
+    return jax.ops.segment_max(p.active.astype(jnp.int32), seg, nb + 1)[:nb] > 0
+
+
+def _init(params: ClumpParams, particles):
+    raise ConfigError("clumps: a clump state carries the bodies' orientations, which the particles do not give; "
+                      "build it with clumps.make_clumps and pass (MODULE, params, state)")
+
+
+def _feed(params: ClumpParams, cs: ClumpState, p, ctx):
+    if params.count == 0:
+        return p, cs
+    nb, n = params.count, p.capacity
+    new = ~cs.active & members_active(params, p)
+    # a member's velocity is its body's: members are inserted with the feed velocity and no spin
+    seg = jnp.where(member_mask(params), params.body, nb)
+    first = jax.ops.segment_min(jnp.arange(n, dtype=jnp.int32), seg, nb + 1)[:nb]
+    vel = p.vel[jnp.clip(first, 0, n - 1)]
+    return p, activate(params, cs, new, cs.pos, cs.quat, vel)
+
+
+def _drift(params: ClumpParams, cs: ClumpState, p, ctx):
+    cs = drift(params, kick(params, cs, 0.5 * ctx.dt), ctx.dt)
+    return place_members(params, cs, p), cs
+
+
+def _loads(params: ClumpParams, cs: ClumpState, p, force, torque, ctx):
+    fb, tb = body_loads(params, cs, p, force, torque, ctx.system.gravity)
+    return replace(cs, force=fb, torque=tb)
+
+
+def _kick(params: ClumpParams, cs: ClumpState, p, ctx):
+    cs = kick(params, cs, 0.5 * ctx.dt)
+    return place_members(params, cs, p), cs
+
+
+def _after(params: ClumpParams, cs: ClumpState, p, ctx):
+    if params.count == 0:
+        return p, cs, modules.NO_FLAG
+    gone = (cs.active & ~members_active(params, p))[:, None]
+    cs = replace(cs, active=cs.active & ~gone[:, 0], vel=jnp.where(gone, 0.0, cs.vel),
+                 angmom=jnp.where(gone, 0.0, cs.angmom))
+    return p, cs, modules.NO_FLAG
+
+
+#: The clumps in the composed step (``modules``): parameters ``ClumpParams``, state ``ClumpState``.
+MODULE = modules.module(init=_init, feed=_feed, drift=_drift, loads=_loads, kick=_kick, after=_after)

@@ -25,7 +25,8 @@ Typical use (a device inlet fed at 20 kg/s with the paper's 10 kg, 2 kg of it se
     system, state = mixture.build(mix, mats, dt, walls=device_walls, domain=box)
     state = jaxdem.run(system, state, n, step_fn=mixture.mixture_step)
 
-Feeding at a rate (jittable, ``insert``, run at the start of every ``mixture.mixture_step``):
+Feeding at a rate (jittable, ``insert``; in the composed step the module ``MODULE``, phase 0 of
+``modules``, at the start of every step; the clumps module then switches the inserted seeds' bodies on):
 body k is due at t_k = (mass of bodies 0..k-1) / rate; the next ``candidates`` due bodies are
 inserted, in order, when their cell is clear (no active sphere within R_bound + clearance of its
 centre), activating their slots with the feed velocity and no spin. A blocked cell delays the
@@ -35,12 +36,12 @@ mass is counted in ``InsertState.mass``).
 from __future__ import annotations
 
 import dataclasses
-import warnings
 
 import jax.numpy as jnp
 import numpy as np
 
 from . import bodies as bodies_mod
+from . import modules
 from .bonds import BondParams, BondState, make_bonds
 from .clumps import ClumpParams, ClumpState, activate, make_clumps, random_quaternions
 from .errors import ConfigError
@@ -53,7 +54,7 @@ SEED, FLESH = 0, 1
 
 @pytree_dataclass
 class InsertParams:
-    """Feed schedule; ``System.extra['factory']``. P bodies, N sphere slots."""
+    """Feed schedule; ``mixture.factory_params(system)``. P bodies, N sphere slots."""
 
     piece: jnp.ndarray  # (N,) int32 body (piece) of each slot, P for spare slots
     pos0: jnp.ndarray  # (N, 3) position of each sphere when its body is inserted
@@ -72,7 +73,7 @@ class InsertParams:
 
 @pytree_dataclass
 class InsertState:
-    """``State.extra['factory']``."""
+    """Feed progress; ``mixture.factory_state(system, state)``."""
 
     next: jnp.ndarray  # () int32, bodies inserted so far (in order)
     mass: jnp.ndarray  # () kg inserted so far
@@ -309,7 +310,7 @@ def mixture(materials: MaterialTable, total_mass: float, seed_fraction: float, r
             plan: int = 0, velocity=(0.0, 0.0, 0.0), clearance: float = 0.5e-3, candidates: int = 4,
             seed_body: bodies_mod.Template | None = None, flesh_options: dict | None = None,
             extra_capacity: int = 0, orientation: str = "random", flesh_rigid: bool = False,
-            dtype=jnp.float32, *, seed: int | None = None) -> Mixture:
+            dtype=jnp.float32) -> Mixture:
     """Plan a mixture of ``total_mass`` kg with ``seed_fraction`` of it in seeds, in the box
     ``region = (lo, hi)``; at once (``rate=None``) or fed at ``rate`` kg/s (module docstring).
 
@@ -319,7 +320,7 @@ def mixture(materials: MaterialTable, total_mass: float, seed_fraction: float, r
     ``"aligned"`` (body axes on the world axes, seeds lying flat, box cells of the largest extent
     per axis: several times denser for flat seeds). ``flesh_rigid``: flesh cubes as rigid clumps
     instead of bonded spheres (valid while no bond would break, e.g. in a heap; it lifts the
-    bonds' time-step limit). ``seed``: former name of ``plan`` (DeprecationWarning).
+    bonds' time-step limit).
 
     ``seed_body``: the seed template (default ``bodies.seed_template()``); ``flesh_options``:
     keyword arguments of ``bodies.flesh_template``. Raises ConfigError naming the field for a
@@ -330,9 +331,6 @@ def mixture(materials: MaterialTable, total_mass: float, seed_fraction: float, r
     radii), ``plan_cells`` (orientations, cell size), ``place_sites`` (offsets in the cells),
     ``lay_out_spheres``, ``build_modules`` and, when fed, ``feed_schedule``.
     """
-    if seed is not None:
-        warnings.warn("factory.mixture(seed=...) is now plan=...", DeprecationWarning, stacklevel=2)
-        plan = seed
     total_mass, lo, hi = _check(total_mass, seed_fraction, region, rate, orientation, candidates, clearance)
     rng = np.random.default_rng(plan)
     seed_t = seed_body if seed_body is not None else bodies_mod.seed_template()
@@ -395,3 +393,16 @@ def insert(ip: InsertParams, ist: InsertState, particles: Particles, time, cpara
     ist = InsertState(next=ist.next + jnp.sum(ok).astype(jnp.int32),
                       mass=ist.mass + jnp.sum(jnp.where(new_piece, ip.mass, 0.0)))
     return p, ist, cstate, slot_new
+
+
+def _init(ip: InsertParams, particles) -> InsertState:
+    return InsertState(next=jnp.zeros((), jnp.int32), mass=jnp.zeros((), ip.mass.dtype))
+
+
+def _feed(ip: InsertParams, ist: InsertState, particles: Particles, ctx):
+    p, ist, _, _ = insert(ip, ist, particles, ctx.state.time)
+    return p, ist
+
+
+#: The feed in the composed step (``modules``, phase 0): parameters ``InsertParams``, state ``InsertState``.
+MODULE = modules.module(init=_init, feed=_feed)

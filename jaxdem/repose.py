@@ -196,7 +196,7 @@ def run_repose(material: str = "seed", bodies_count: int = 150, cylinder_radius:
         while True:
             state = run(system, state, segment, segment=segment, step_fn=step)
             v = vmax(state)
-            fed = int(state.extra["factory"].next)
+            fed = int(mixture.factory_state(system, state).next)
             if verbose:
                 print(f"  t={float(state.time):.3f} s  v_max={v:.4f} m/s  bodies in: {fed}", flush=True)
             if fed < mix.n_pieces:
@@ -227,6 +227,7 @@ def run_repose(material: str = "seed", bodies_count: int = 150, cylinder_radius:
                 "fill_height_m": fill, "lift_speed_m_s": lift_speed, "dt_s": dt, "sim_time_s": float(state.time),
                 "wall_time_s": round(time.time() - t_start, 1), "flesh_rigid": flesh_rigid, "plan": plan,
                 "rolling_friction_override": rolling_friction, "surface_energy_scale": surface_energy_scale})
-    if not flesh_rigid and "bonds" in (state.extra or {}):
-        res["n_broken_bonds"] = int(state.extra["bonds"].n_broken)
+    bs = mixture.bonds_state(system, state)
+    if not flesh_rigid and bs is not None:
+        res["n_broken_bonds"] = int(bs.n_broken)
     return res

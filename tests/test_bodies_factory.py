@@ -96,20 +96,21 @@ def _cube(speed, height):
     return mix, *mixture.build(mix, MATS, 1e-5, walls=(FLOOR,), domain=((-0.1, -0.1, -0.01), (0.1, 0.1, 0.1)))
 
 
-def _cube_obs(s):
-    p = s.particles
-    return {"mass": jnp.sum(jnp.where(p.active, p.mass, 0.0)), "n_broken": s.extra["bonds"].n_broken,
-            "fn_max": s.extra["bonds"].fn_max, "zmin": jnp.min(p.pos[:, 2] - p.radius)}
+def _cube_obs(system, s):
+    p, bs = s.particles, mixture.bonds_state(system, s)
+    return {"mass": jnp.sum(jnp.where(p.active, p.mass, 0.0)), "n_broken": bs.n_broken,
+            "fn_max": bs.fn_max, "zmin": jnp.min(p.pos[:, 2] - p.radius)}
 
 
 @jax.jit
 def _cube_roll(system, state):
-    return rollout(system, state, CUBE_STEPS, segment=CUBE_SEGMENT, checkpoint=False, observe=_cube_obs,
+    return rollout(system, state, CUBE_STEPS, segment=CUBE_SEGMENT, checkpoint=False,
+                   observe=lambda s: _cube_obs(system, s),
                    step_fn=mixture.mixture_step)
 
 
 def _fragments(system, state):
-    bp, bs = system.extra["bonds"], state.extra["bonds"]
+    bp, bs = mixture.bonds_params(system), mixture.bonds_state(system, state)
     ok = np.asarray(bs.intact)
     i, j = np.asarray(bp.i)[ok], np.asarray(bp.j)[ok]
     n = state.particles.capacity
@@ -121,16 +122,16 @@ def test_flesh_cube_rests_intact_and_fragments_when_dropped_hard():
     # resting: released 0.2 mm above the steel floor, it settles with every bond intact
     mix, system, state = _cube(0.0, 2e-4)
     out, obs = _cube_roll(system, state)
-    assert int(out.extra["bonds"].n_broken) == 0
+    assert int(mixture.bonds_state(system, out).n_broken) == 0
     assert float(jnp.max(out.particles.pos[:, 2] - out.particles.radius)) < 0.012  # it stayed on the floor
     np.testing.assert_allclose(np.asarray(obs["mass"]), mix.piece_mass.sum(), rtol=1e-12)
-    sig, tau = bonds.bond_stresses(system.extra["bonds"], out.extra["bonds"])
+    sig, tau = bonds.bond_stresses(mixture.bonds_params(system), mixture.bonds_state(system, out))
     assert float(jnp.max(jnp.maximum(sig, tau))) < 0.05 * bodies.FLESH_STRENGTH
     assert _fragments(system, out) == 1
     # dropped at 8 m/s (a 3.3 m fall) onto steel it breaks into pieces; the mass stays the same
     mix, system, state = _cube(8.0, 1e-3)
     out, obs = _cube_roll(system, state)
-    assert int(out.extra["bonds"].n_broken) > 0
+    assert int(mixture.bonds_state(system, out).n_broken) > 0
     assert _fragments(system, out) >= 2
     np.testing.assert_allclose(np.asarray(obs["mass"]), mix.piece_mass.sum(), rtol=1e-12)
     cnt = np.asarray(mixture.intact_bond_count(system, out))
@@ -225,14 +226,14 @@ def test_feeding_at_a_mass_rate():
     system, state = mixture.build(mix, MATS, 1e-5, walls=(FLOOR,), domain=((-0.1, -0.1, -0.01), (0.1, 0.1, 0.14)))
     rec = []
     out = jaxdem.run(system, state, 10000, segment=100, step_fn=mixture.mixture_step,
-                     callback=lambda s: rec.append((float(s.extra["factory"].mass), float(s.time))))
+                     callback=lambda s: rec.append((float(mixture.factory_state(system, s).mass), float(s.time))))
     mass, time = np.asarray(rec).T
     big = max(mix.piece_mass)
     target = np.minimum(rate * time, mix.piece_mass.sum())
     # the inserted mass follows the rate within one body (the first body goes in at t = 0)
     assert np.all(mass <= target + big + 1e-12) and np.all(mass >= target - big - 1e-12)
     assert mass[-1] == pytest.approx(mix.piece_mass.sum(), rel=1e-12)
-    assert int(out.extra["factory"].next) == mix.n_pieces
+    assert int(mixture.factory_state(system, out).next) == mix.n_pieces
     p = out.particles
     assert bool(jnp.all(p.active[: int(np.sum(mix.piece >= 0))]))
     assert int(out.error) == 0
@@ -288,8 +289,7 @@ def test_factory_output_is_bit_identical_to_the_recorded_plan(case, plan):
     assert _digest(mix) == PINNED[(case, plan)]
 
 
-def test_former_seed_keyword_warns_and_gives_the_same_plan():
-    case = PINNED_CASES["rate_f32"]
-    with pytest.warns(DeprecationWarning, match="plan="):
-        old = factory.mixture(MATS, **case, seed=7, seed_body=_recorded_seed())
-    assert _digest(old) == PINNED[("rate_f32", 7)]
+def test_former_seed_keyword_is_gone():
+    """The random plan is ``plan=``; ``seed`` (the melon seed elsewhere) is not a keyword."""
+    with pytest.raises(TypeError, match="seed"):
+        factory.mixture(MATS, **PINNED_CASES["rate_f32"], seed=7, seed_body=_recorded_seed())

@@ -9,7 +9,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 import jaxdem  # noqa: E402
-from jaxdem import bonds, mixture  # noqa: E402
+from jaxdem import bonds, mixture, modules  # noqa: E402
 from jaxdem.contact import hertz_mindlin  # noqa: E402
 from jaxdem.engine import rollout  # noqa: E402
 from jaxdem.errors import ConfigError  # noqa: E402
@@ -28,22 +28,24 @@ J_B = np.pi * RB ** 4 / 2
 N_STEPS = 12000
 
 
-def load_hook(system, state, p):
+def _load(ld, state, p, ctx):
     """External end loads ramped over ``ramp`` seconds (capped at ``smax``) and a mass-proportional
     damping to ground (for quasi-static tests)."""
-    ld = system.extra["load"]
-    s = jnp.clip(state.time / ld["ramp"], 0.0, ld["smax"])
+    s = jnp.clip(ctx.state.time / ld["ramp"], 0.0, ld["smax"])
     f = ld["force"] * s - ld["gamma"] * p.mass[:, None] * p.vel
     t = ld["torque"] * s - ld["gamma"] * p.inertia[:, None] * p.angvel
-    return f, t
+    on = p.active[:, None]
+    return jnp.where(on, f, 0.0), jnp.where(on, t, 0.0), state
 
 
-STEP = mixture.make_step(extra_forces=(load_hook,))
+#: the loads as a module of the composed step (parameters: the dict ``ld`` of ``chain``)
+LOAD = modules.module(update=_load)
+STEP = mixture.mixture_step
 
 
 @jax.jit
 def _roll(system, state):
-    obs = lambda s: (s.particles.angvel, s.extra["bonds"].n_broken)
+    obs = lambda s: (s.particles.angvel, mixture.bonds_state(system, s).n_broken)
     return rollout(system, state, N_STEPS, segment=1, checkpoint=False, observe=obs, step_fn=STEP)
 
 
@@ -68,7 +70,7 @@ def chain(force=None, torque=None, ramp=None, smax=1.0, gamma=0.0, sigma_c=np.in
     system, state = mixture.build_parts(p, mats, dt, bonds=(bp, bs, width), gravity=(0.0, 0.0, 0.0),
                                         pair_law=hertz_mindlin(), wall_law=hertz_mindlin(),
                                         domain=((-0.05, -0.05, -0.05), (0.1, 0.05, 0.05)),
-                                        system_extra={"load": ld}, extra_forces=(load_hook,))
+                                        modules=((LOAD, ld),))
     return system, state
 
 
@@ -83,7 +85,7 @@ def test_axial_extension_matches_series_springs():
     expected = N_BONDS * F / (KN * AREA)
     assert abs(ext / expected - 1) < 0.02, (ext, expected)
     # every bond carries the end load in tension (Fn < 0 is tensile)
-    fn = np.asarray(out.extra["bonds"].fn)
+    fn = np.asarray(mixture.bonds_state(system, out).fn)
     np.testing.assert_allclose(fn, -F, rtol=0.02)
     # linear momentum is conserved by the bond forces (loads are equal and opposite)
     p = out.particles
@@ -104,7 +106,7 @@ def test_chain_breaks_at_tensile_strength():
     f_at_break = 2 * f_break * (k + 1) / N_STEPS
     assert abs(f_at_break / f_break - 1) < 0.02, (f_at_break, f_break)
     # broken bonds stay broken, intact ones still hold the load
-    st = out.extra["bonds"]
+    st = mixture.bonds_state(system, out)
     assert int(st.n_broken) == int(jnp.sum(~st.intact))
     assert np.all(np.diff(nb) >= 0)
 
@@ -121,7 +123,7 @@ def test_torsion_twist_matches_series_springs():
     expected = N_BONDS * T / (KS * J_B)
     assert abs(twist / expected - 1) < 0.02, (twist, expected)
     # moment on sphere k of bond (k, k+1) about n = -e_x (from k+1 to k): mn n = +T e_x
-    np.testing.assert_allclose(-np.asarray(out.extra["bonds"].mn), T, rtol=0.02)
+    np.testing.assert_allclose(-np.asarray(mixture.bonds_state(system, out).mn), T, rtol=0.02)
 
 
 def test_cantilever_tip_deflection_beam_theory():
@@ -150,14 +152,14 @@ def test_cantilever_tip_deflection_beam_theory():
 
 def test_broken_bond_hands_over_to_contact():
     system, state = chain()
-    bs = state.extra["bonds"]
+    bs = mixture.bonds_state(system, state)
     # intact: the bonded, overlapping neighbours exert no contact force
     step = jax.jit(STEP)
     s1 = step(system, state)
     assert float(jnp.abs(s1.force).max()) < 1e-12
     # break bond 0 by hand: its spheres now repel with the Hertz force of their 1 % overlap
     bs = replace(bs, health=bs.health.at[0].set(0.0))
-    state = replace(state, extra={**state.extra, "bonds": bs})
+    state = modules.with_state(system, state, bonds.MODULE, bs)
     s1 = step(system, state)
     mats = jaxdem.paper_materials(dtype=F64)
     E, nu = float(mats.youngs[1]), float(mats.poisson[1])
@@ -238,7 +240,7 @@ def test_bad_bond_input_raises_config_error():
 
 def test_intact_bond_count_and_exclusions():
     system, state = chain()
-    bp, bs = system.extra["bonds"], state.extra["bonds"]
+    bp, bs = mixture.bonds_params(system), mixture.bonds_state(system, state)
     n = state.particles.capacity
     cnt = np.asarray(bonds.intact_bond_count(bp, bs, n))
     np.testing.assert_array_equal(cnt, [1] + [2] * (N_BONDS - 1) + [1])

@@ -74,15 +74,16 @@ def _seed_system(com, quat, vel, angvel, floor_z=0.0, dt=5e-6, gravity=(0.0, 0.0
     return system, state, t
 
 
-def _observe(s):
-    cs = s.extra["clumps"]
+def _observe(system, s):
+    cs = mixture.clumps_state(system, s)
     return {"pos": cs.pos[0], "vel": cs.vel[0], "quat": cs.quat[0], "angmom": cs.angmom[0],
             "lone_pos": s.particles.pos[-1], "lone_vel": s.particles.vel[-1], "members": s.particles.pos[:-1]}
 
 
 @jax.jit
 def _roll(system, state):
-    return rollout(system, state, N_STEPS, segment=SEGMENT, checkpoint=False, observe=_observe,
+    return rollout(system, state, N_STEPS, segment=SEGMENT, checkpoint=False,
+                   observe=lambda s: _observe(system, s),
                    step_fn=mixture.mixture_step)
 
 

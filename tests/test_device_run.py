@@ -17,8 +17,9 @@ from jaxdem import factory
 from jaxdem.bodies import FleshBonds
 from jaxdem.device.geometry import Design
 from jaxdem.device.outcomes import outcomes
-from jaxdem.device.separator import (DEVICE, REDUCED, build_custom, build_from_mixture, check_balance, device_update,
-                                     run, set_design)
+from jaxdem import mixture
+from jaxdem.device.separator import (REDUCED, build_custom, build_from_mixture, check_balance, device_state,
+                                     device_update, run, set_design)
 from jaxdem.device.geometry import device_walls, make_design
 from jaxdem.engine import check
 from jaxdem.errors import SimulationError
@@ -57,15 +58,15 @@ def test_mass_balance_every_step(fed_run):
     assert out[-1].sum() > 0, "something reached the seed outlet"
     # the count of slots ever activated equals what the factory inserted (its own bookkeeping)
     mix = sep.mixture
-    n_in = int(state.extra["factory"].next)
+    n_in = int(mixture.factory_state(sep.system, state).next)
     slots = np.isin(mix.piece, np.arange(n_in))
     assert fed[-1].sum() == slots.sum()
-    assert s["fed_m"][-1].sum() == pytest.approx(float(state.extra["factory"].mass), rel=1e-12)
-    check_balance(state)
+    assert s["fed_m"][-1].sum() == pytest.approx(float(mixture.factory_state(sep.system, state).mass), rel=1e-12)
+    check_balance(sep.system, state)
     # a seed leaves as a whole clump
     seeds = np.asarray(state.particles.material) == mats_index("seed")
-    ext = np.asarray(state.extra[DEVICE].exit)
-    body = np.asarray(sep.system.extra["clumps"].body)
+    ext = np.asarray(device_state(sep.system, state).exit)
+    body = np.asarray(mixture.clumps_params(sep.system).body)
     for b in np.unique(body[seeds & (ext == 2)]):
         assert (ext[body == b] == 2).all()
 
@@ -135,7 +136,7 @@ def test_short_run_outcomes_and_finite_gradients(patch):
     vals, o = f(*a, sep.state)
     # G1 on both bases, recomputed independently from the exits and masses (paper Eq. 1)
     st, _ = jaxdem.rollout(sep.system, sep.state, N_STEPS, segment=100, step_fn=sep.step)
-    ext = np.asarray(st.extra[DEVICE].exit)
+    ext = np.asarray(device_state(sep.system, st).exit)
     m = np.asarray(st.particles.mass)
     flesh = np.asarray(st.particles.material) == mats.index("flesh")
     act = np.asarray(st.particles.active)

@@ -17,6 +17,7 @@ import pytest  # noqa: E402
 
 from design import optimise as op  # noqa: E402
 from design.gradcheck import gradcheck  # noqa: E402
+from jaxdem import bonds as bonds_mod, modules  # noqa: E402
 from jaxdem.bonds import make_bonds  # noqa: E402
 from jaxdem.device import window as W  # noqa: E402
 from jaxdem.device.separator import set_design  # noqa: E402
@@ -99,13 +100,14 @@ def test_free_factor_on_constructed_bonds():
 
     def f(active):
         p = SimpleNamespace(capacity=n, pos=jnp.zeros((n, 3), F64), active=jnp.asarray(active))
-        st = SimpleNamespace(particles=p, extra={"bonds": bs}, exclude=jnp.zeros((n, width), jnp.int32))
-        return np.asarray(W.free_factor(SimpleNamespace(extra={"bonds": bp}), st))
+        st = SimpleNamespace(particles=p, extra=(bs,), exclude=jnp.zeros((n, width), jnp.int32))
+        system = SimpleNamespace(extra=modules.Stack(params=(bp,), modules=(bonds_mod.MODULE,)))
+        return np.asarray(W.free_factor(system, st))
 
     np.testing.assert_allclose(f([True] * 4), [0.0, 0.0, 0.5, 1.0], atol=1e-15)
     np.testing.assert_allclose(f([True, False, True, True])[[0, 2, 3]], [0.5, 0.5, 1.0], atol=1e-15)
     p = SimpleNamespace(capacity=n, pos=jnp.zeros((n, 3), F64), active=jnp.ones(n, bool))
-    no_bonds = W.free_factor(SimpleNamespace(extra={}), SimpleNamespace(particles=p, extra={}))
+    no_bonds = W.free_factor(SimpleNamespace(extra=modules.Stack(params=())), SimpleNamespace(particles=p, extra=()))
     np.testing.assert_array_equal(np.asarray(no_bonds), np.ones(n))
 
 

@@ -31,17 +31,17 @@ import numpy as np
 
 from .. import mixture as mixture_mod
 from . import damage as damage_mod
-from .separator import DEVICE, DeviceParams, DeviceState
+from .separator import DeviceParams, DeviceState, device_params_of, device_state
 
 SOFT_WIDTH = 5e-3  # m
 
 
 def seed_scratch(system, state):
     """(N,) per sphere: its seed's scratch probability P_b and hard scratch (u_b < P_b); flesh 0."""
-    dp: DeviceParams = system.extra[DEVICE]
-    ds: DeviceState = state.extra[DEVICE]
+    dp: DeviceParams = device_params_of(system)
+    ds: DeviceState = device_state(system, state)
     p = state.particles
-    cp = (system.extra or {}).get(mixture_mod.CLUMPS)
+    cp = mixture_mod.clumps_params(system)
     if cp is None or cp.count == 0:
         z = jnp.zeros(p.capacity, p.pos.dtype)
         return z, z > 0
@@ -67,8 +67,8 @@ def outcomes(system, state, soft_width=SOFT_WIDTH, g1_basis: str = "outlet") -> 
     the end of the run (what would reach the seed outlet: the seeds and the flesh left with
     them). ``G1``/``G2`` (and their smooth values) are those of ``g1_basis``. On the product
     basis the smooth G1 is the hard one (no soft arrival: every unsieved piece counts)."""
-    dp: DeviceParams = system.extra[DEVICE]
-    ds: DeviceState = state.extra[DEVICE]
+    dp: DeviceParams = device_params_of(system)
+    ds: DeviceState = device_state(system, state)
     p = state.particles
     m = p.mass
     seed = p.material == dp.seed_material
@@ -112,7 +112,7 @@ def outcomes(system, state, soft_width=SOFT_WIDTH, g1_basis: str = "outlet") -> 
 def outcomes_numpy(system, state, **kw) -> dict:
     """``outcomes`` as plain floats, plus the exact per-kind counts of the balance."""
     res = {k: float(v) for k, v in outcomes(system, state, **kw).items()}
-    ds = state.extra[DEVICE]
+    ds = device_state(system, state)
     for name in ("fed", "inside", "juice", "out"):
         n = np.asarray(getattr(ds, f"{name}_n"))
         mm = np.asarray(getattr(ds, f"{name}_m"))

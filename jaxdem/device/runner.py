@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import mixture as mixture_mod
 from . import io as dio
 from .outcomes import outcomes_numpy
 from .separator import CONFIGS, SeparatorConfig, build_separator, perforated_area, run, whole_segment_steps
@@ -44,6 +45,12 @@ class Case:
         t = "" if self.time is None else f"_t{self.time:g}"
         j = "" if self.cohesion_scale is None else f"_jkr{self.cohesion_scale:g}"
         return f"{self.config}_A{self.speed:g}_B{self.gap:g}_C{self.angle:g}_p{self.plan}{s}{t}{j}"
+
+
+def _bond_count(system) -> int:
+    """B, the bond slots of the run (0 without bonds)."""
+    bp = mixture_mod.bonds_params(system)
+    return 0 if bp is None else int(bp.count)
 
 
 def case_materials(case: Case, dtype):
@@ -151,7 +158,7 @@ def run_case(case: Case, config: SeparatorConfig | None = None, out: str | Path 
               "cohesion_scale": case.cohesion_scale}
     k = max(1, len(series["time"]) // SERIES_SAMPLES)
     doc = {"name": case.name, "design": design, "config": cfg.name, **res,
-           "bonds_total": int(np.asarray(sep.system.extra["bonds"].i).shape[0]) if "bonds" in sep.system.extra else 0,
+           "bonds_total": _bond_count(sep.system),
            "series": {"time": series["time"][::k], "fed_kg": series["fed_m"][::k].sum(1),
                       "juice_flesh_kg": series["juice_m"][::k, 1], "out_kg": series["out_m"][::k].sum(1),
                       "broken_bonds": series["broken_bonds"][::k], "compression_force": series["compression_force"][::k],

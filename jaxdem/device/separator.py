@@ -29,8 +29,8 @@ L - inlet instead of 1150 mm - inlet, so the residence time is shorter and absol
 not those of the full machine; trends with A, B, C are what the reduced model is for. The
 length is set by the CPU budget: 0.5 s of machine time in under 10 minutes on 2 cores.
 
-The device step (``device_update``, after the mixture step; keys ``System.extra['device']``,
-``State.extra['device']``)
+The device step (``MODULE``, a module of the composed step, ``modules``: its ``after`` phase runs
+after the mixture step, before the clumps follow; ``device_params_of`` / ``device_state`` read it)
 -----------------------------------------------------------------------------------------------
 1. Feeding: slots that became active since the last step (the factory inserted them) are fed:
    counts and masses per kind (seed, flesh) are added to ``fed``.
@@ -63,6 +63,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -72,17 +73,17 @@ from .. import bonds as bonds_mod
 from .. import errors
 from .. import factory as factory_mod
 from .. import mixture as mixture_mod
+from .. import modules
 from . import damage as damage_mod
 from . import fragments as fragments_mod
 from .damage import hertz_force
-from ..engine import State, System, reallocate
+from ..engine import State, System
 from ..errors import ConfigError, SimulationError
 from ..materials import MaterialTable, effective_youngs, paper_materials
 from ..neighbours import search_positions
 from ..pytree import pytree_dataclass, replace, static_field
 from .geometry import Design, Dimensions, device_walls, in_chute, make_design, with_design
 
-DEVICE = "device"
 SEED_KIND, FLESH_KIND = 0, 1
 KINDS = ("seed", "flesh")
 
@@ -176,7 +177,8 @@ CONFIGS = {"slice": SLICE, "full": FULL, "reduced": REDUCED, "drum3": VALIDATION
 
 @pytree_dataclass
 class DeviceParams:
-    """``System.extra['device']``: the design and the constants of the device step."""
+    """The device's parameters in the composed step (``device_params_of``): the design and the
+    constants of the device step."""
 
     design: Design
     outlet_x: jnp.ndarray  # () m
@@ -193,11 +195,13 @@ class DeviceParams:
     screen_wall: int = static_field(default=0)
     scraper_walls: tuple = static_field(default=())
     steel_walls: tuple = static_field(default=())
+    n_walls: int = static_field(default=0)  # W, walls of the system (the damage state's (N, W) overlaps)
 
 
 @pytree_dataclass
 class DeviceState:
-    """``State.extra['device']``: bookkeeping of the device step (kinds: 0 seed, 1 flesh)."""
+    """The device's state in the composed step (``device_state``): bookkeeping of the device step
+    (kinds: 0 seed, 1 flesh)."""
 
     prev_active: jnp.ndarray  # (N,) bool, active after the last device step
     x_fed: jnp.ndarray  # (N,) m, axial position where the sphere was fed (periodic slice: path origin)
@@ -270,15 +274,6 @@ def feed_stage(ds: DeviceState, p, kind):
             jnp.where(fed, p.pos[:, 0], ds.x_fed))
 
 
-def lost_stage(dp: DeviceParams, state: State, p):
-    """Item 2: lost spheres, OR-ed into the engine's error bits. Returns (lost (N,), error, step, particle)."""
-    lost = lost_mask(dp, p)
-    code = jnp.where(lost.any(), errors.ESCAPED, 0).astype(jnp.int32)
-    first = (state.error == 0) & (code != 0)
-    return (lost, state.error | code, jnp.where(first, state.step, state.error_step),
-            jnp.where(first, jnp.argmax(lost).astype(jnp.int32), state.error_particle))
-
-
 def load_stage(dp: DeviceParams, ds: DeviceState, state: State, p):
     """Item 6: peak elastic steel load per sphere (N,) and the mixture's compression on the screen ()."""
     est = dp.steel_estar[p.material]
@@ -296,13 +291,13 @@ def groups(system: System, state: State, p):
     """(N,) int32 the piece each sphere leaves with: a seed's clump (N + clump index) or its flesh
     fragment's label (< N, ``bonds.fragment_labels``; a sphere alone labels itself); ids < 2N + 1."""
     n = p.capacity
-    sx, ex = system.extra or {}, state.extra or {}
-    bp = sx.get(mixture_mod.BONDS)
+    bp = mixture_mod.bonds_params(system)
     if bp is not None:
-        labels = bonds_mod.fragment_labels(bp, ex[mixture_mod.BONDS], p.active, n, FRAGMENT_ITERATIONS)
+        labels = bonds_mod.fragment_labels(bp, mixture_mod.bonds_state(system, state), p.active, n,
+                                           FRAGMENT_ITERATIONS)
     else:
         labels = jnp.arange(n, dtype=jnp.int32)
-    cp = sx.get(mixture_mod.CLUMPS)
+    cp = mixture_mod.clumps_params(system)
     if cp is None or cp.count == 0:
         return labels
     member = cp.body < cp.count
@@ -336,32 +331,22 @@ def outlet_stage(dp: DeviceParams, p, x_fed, group, blocked):
     return p.active & ~blocked & piece_out[group]
 
 
-def device_update(system: System, state: State) -> State:
-    """Items 1-6 of the module docstring, after a mixture step, as a straight sequence of stages.
-    Pure; jittable."""
-    dp: DeviceParams = system.extra[DEVICE]
-    ex = dict(state.extra)
-    ds: DeviceState = ex[DEVICE]
-    p = state.particles
+def _after(dp: DeviceParams, ds: DeviceState, p, ctx):
+    """Items 1-6 of the module docstring on the state after a mixture step (``ctx.state``), as a
+    straight sequence of stages: ``(particles, DeviceState, Flag)`` (a lost sphere raises ESCAPED).
+    A seed clump that leaves is switched off by the clumps module after this one."""
+    system, state = ctx.system, ctx.state
     kind = jnp.where(p.material == dp.seed_material, SEED_KIND, FLESH_KIND)
     m = p.mass
     _, fed_n, fed_m, x_fed = feed_stage(ds, p, kind)
-    lost, error, error_step, error_particle = lost_stage(dp, state, p)
+    lost = lost_mask(dp, p)
+    flag = modules.Flag(jnp.where(lost.any(), errors.ESCAPED, 0).astype(jnp.int32), jnp.argmax(lost).astype(jnp.int32))
     peak, compression = load_stage(dp, ds, state, p)  # before anything leaves, so the last contact counts
     dmg = damage_mod.update(dp.damage, ds.damage, state.wall_hist.max_overlap, dp.steel_estar[p.material], p.radius,
                             dp.steel_walls, p.active)
     group = groups(system, state, p)
     juice = sieve_stage(dp, p, group) & ~lost
     out = outlet_stage(dp, p, x_fed, group, juice | lost)
-    cp = (system.extra or {}).get(mixture_mod.CLUMPS)
-    if cp is not None and cp.count > 0:
-        nb = cp.count
-        seg = jnp.where(cp.body < nb, cp.body, nb)
-        body_out = jax.ops.segment_max(out.astype(jnp.int32), seg, nb + 1)[:nb] > 0
-        cs = ex[mixture_mod.CLUMPS]
-        ex[mixture_mod.CLUMPS] = replace(cs, active=cs.active & ~body_out,
-                                         vel=jnp.where(body_out[:, None], 0.0, cs.vel),
-                                         angmom=jnp.where(body_out[:, None], 0.0, cs.angmom))
     leave = juice | out
     exit_code = jnp.where(juice, 1, jnp.where(out, 2, ds.exit))
     exit_time = jnp.where(leave, state.time, ds.exit_time)
@@ -377,29 +362,42 @@ def device_update(system: System, state: State) -> State:
     inside_m = _per_kind(active, kind, m)
     ok = jnp.all(fed_n == inside_n + juice_n + out_n)
     balance_step = jnp.where((ds.balance_step < 0) & ~ok, state.step, ds.balance_step)
-    ex[DEVICE] = DeviceState(prev_active=active, x_fed=x_fed, exit=exit_code, exit_time=exit_time, peak_force=peak,
-                             fed_n=fed_n, juice_n=juice_n, out_n=out_n, inside_n=inside_n, fed_m=fed_m,
-                             juice_m=juice_m, out_m=out_m, inside_m=inside_m, balance_step=balance_step,
-                             compression=compression, damage=dmg)
-    return replace(state, particles=p, extra=ex, error=error, error_step=error_step, error_particle=error_particle)
+    ds = DeviceState(prev_active=active, x_fed=x_fed, exit=exit_code, exit_time=exit_time, peak_force=peak,
+                     fed_n=fed_n, juice_n=juice_n, out_n=out_n, inside_n=inside_n, fed_m=fed_m, juice_m=juice_m,
+                     out_m=out_m, inside_m=inside_m, balance_step=balance_step, compression=compression, damage=dmg)
+    return p, ds, flag
 
 
-def make_device_step(base_step=None):
-    """``step(system, state)``: ``base_step`` (default: the mixture step) then ``device_update``."""
-    base = base_step or mixture_mod.mixture_step
-
-    def device_step(system: System, state: State) -> State:
-        return device_update(system, base(system, state))
-
-    return device_step
+def _init(dp: DeviceParams, particles) -> DeviceState:
+    return initial_device_state(particles, particles.pos.dtype, dp.n_walls, dp.damage)
 
 
-device_step = make_device_step()
+#: The device in the composed step (``modules``): parameters ``DeviceParams``, state ``DeviceState``.
+MODULE = modules.module(init=_init, after=_after)
+
+#: The device run's step: the composed step of a system holding ``MODULE`` (``modules.step``).
+device_step = mixture_mod.mixture_step
 
 
-def check_balance(state: State) -> None:
+def device_params_of(system: System) -> DeviceParams:
+    """The device's parameters in ``system`` (None without a device)."""
+    return modules.params_of(system, MODULE)
+
+
+def device_state(system: System, state: State) -> DeviceState:
+    """The device's state in ``state`` (None without a device)."""
+    return modules.state_of(system, state, MODULE)
+
+
+def device_update(system: System, state: State) -> State:
+    """Phase 6 of the composed step on ``state``: the device's stages (items 1-6), then the clumps
+    whose members left switched off. Pure; jittable."""
+    return modules.after(system, state)
+
+
+def check_balance(system: System, state: State) -> None:
     """Host check: SimulationError naming the step and the counts if the balance ever failed."""
-    ds = state.extra[DEVICE]
+    ds = device_state(system, state)
     s = int(ds.balance_step)
     fed, ins, ju, out = (np.asarray(a) for a in (ds.fed_n, ds.inside_n, ds.juice_n, ds.out_n))
     if s >= 0 or not np.array_equal(fed, ins + ju + out):
@@ -410,13 +408,12 @@ def check_balance(state: State) -> None:
 def diagnostics(system: System, state: State) -> dict:
     """Per-step scalars: the seed paper's Figure 12 (compression on the mixture, bond normal force,
     force on the scrapers, broken bonds) and the mass balance."""
-    dp: DeviceParams = system.extra[DEVICE]
-    ds: DeviceState = state.extra[DEVICE]
+    dp, ds = device_params_of(system), device_state(system, state)
     out = {"time": state.time, "compression_force": ds.compression}
     wf = state.wall_force
     scr = sum(wf[k] for k in dp.scraper_walls) if dp.scraper_walls else jnp.zeros(3, wf.dtype)
     out["scraper_force"] = jnp.sqrt(jnp.sum(scr * scr))
-    bs = (state.extra or {}).get(mixture_mod.BONDS)
+    bs = mixture_mod.bonds_state(system, state)
     z = jnp.zeros((), ds.compression.dtype)
     out["bond_fn_mean"] = bs.fn_mean if bs is not None else z
     out["bond_fn_max"] = bs.fn_max if bs is not None else z
@@ -489,7 +486,7 @@ def device_params(design: Design, dims: Dimensions, materials: MaterialTable, wa
                         seed_material=materials.index("seed"), flesh_material=materials.index("flesh"),
                         screen_wall=names.index("screen"),
                         scraper_walls=tuple(k for k, nm in enumerate(names) if nm in ("scrapers", "pads")),
-                        steel_walls=tuple(k for k, w in enumerate(walls) if w.material == steel))
+                        steel_walls=tuple(k for k, w in enumerate(walls) if w.material == steel), n_walls=len(walls))
 
 
 def size_neighbours(system: System, state: State, spacing: float) -> State:
@@ -535,12 +532,9 @@ def build_from_mixture(config: SeparatorConfig, design: Design, mix, mats, walls
     wall_law = hertz_mindlin(smoothing=config.smoothing)
     dp = device_params(design, dims, mats, walls, config, dtype, n_seeds=mix.clumps.count, plan=plan)
     system, state = mixture_mod.build(mix, mats, dt, walls=walls, pair_law=pair_law, wall_law=wall_law,
-                                      domain=_domain(dims), skin=config.skin, system_extra={DEVICE: dp},
-                                      period=dims.length if dims.periodic else 0.0,
-                                      state_extra={DEVICE: initial_device_state(mix.particles, dtype, len(walls), dp.damage)})
+                                      domain=_domain(dims), skin=config.skin, modules=((MODULE, dp),),
+                                      period=dims.length if dims.periodic else 0.0)
     state = size_neighbours(system, state, config.neighbour_spacing)
-    state = replace(state, extra={**state.extra, DEVICE: replace(state.extra[DEVICE], prev_active=jnp.zeros_like(
-        state.particles.active))})
     return Separator(config=config, design=design, system=system, state=state, step=device_step, mixture=mix,
                      dims=dims)
 
@@ -566,12 +560,10 @@ def build_custom(config: SeparatorConfig, particles, materials: MaterialTable, s
     dt = float(dt)
     n_seeds = clumps[0].count if clumps is not None else 0
     dp = device_params(design, dims, materials, walls, config, dtype, n_seeds=n_seeds)
-    ds = initial_device_state(particles, dtype, len(walls), dp.damage)
     system, state = mixture_mod.build_parts(
         particles, materials, dt, bonds=bonds, clumps=clumps, insert=insert, walls=walls,
         pair_law=hertz_mindlin_jkr(), wall_law=hertz_mindlin(smoothing=config.smoothing), domain=_domain(dims),
-        skin=config.skin, system_extra={DEVICE: dp}, state_extra={DEVICE: ds},
-        period=dims.length if dims.periodic else 0.0)
+        skin=config.skin, modules=((MODULE, dp),), period=dims.length if dims.periodic else 0.0)
     # Spheres active from the start are fed at step 0.
     state = device_update(system, state)
     return Separator(config=config, design=design, system=system, state=state, step=device_step, mixture=None,
@@ -581,9 +573,9 @@ def build_custom(config: SeparatorConfig, particles, materials: MaterialTable, s
 def set_design(system: System, design: Design) -> System:
     """``system`` with the design's leaves in the walls and the device parameters (differentiable:
     use it inside the function you differentiate)."""
-    dp: DeviceParams = system.extra[DEVICE]
+    dp = device_params_of(system)
     walls = with_design(system.walls, design, dp.dims)
-    return replace(system, walls=walls, extra={**system.extra, DEVICE: replace(dp, design=design)})
+    return modules.with_params(replace(system, walls=walls), MODULE, replace(dp, design=design))
 
 
 # ---------------------------------------------------------------- the host driver
@@ -607,5 +599,5 @@ def run(sep: Separator, machine_time: float | None = None, segment: int = 200, c
     t = sep.config.machine_time if machine_time is None else float(machine_time)
     n_steps = whole_segment_steps(t, float(sep.system.dt), segment)
     return drive(sep.system, state, n_steps, segment, callback, sep.step, max_retries, observe=diagnostics,
-                 host_check=check_balance)
+                 host_check=partial(check_balance, sep.system))
 

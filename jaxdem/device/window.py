@@ -136,15 +136,17 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from .. import bonds as bonds_mod
 from .. import errors as errors_mod
 from .. import mixture as mixture_mod
+from .. import modules
 from ..contact.base import safe_norm
 from ..engine import State, System, rollout
 from ..errors import ConfigError, SimulationError
 from ..pytree import pytree_dataclass, replace
 from . import damage as damage_mod
 from .geometry import Design, in_chute
-from .separator import DEVICE, SLICE, Separator, SeparatorConfig, run as run_device, set_design
+from .separator import SLICE, Separator, SeparatorConfig, device_params_of, device_state, run as run_device, set_design
 
 __all__ = ["Protocol", "WindowConfig", "Snapshots", "DeviceWindow", "design_from_coded", "survival",
            "surrogate_responses", "window_rates", "free_factor", "screen_band", "sliding_speed", "seed_hazard",
@@ -316,10 +318,10 @@ def free_factor(system: System, state: State):
     A bond is live while both its spheres are active. No bonds: all ones."""
     p = state.particles
     n = p.capacity
-    bp = (system.extra or {}).get(mixture_mod.BONDS)
+    bp = mixture_mod.bonds_params(system)
     if bp is None or bp.count == 0:
         return jnp.ones((n,), p.pos.dtype)
-    bs = state.extra[mixture_mod.BONDS]
+    bs = mixture_mod.bonds_state(system, state)
     real = (bp.i < n) & (bp.j < n)
     ic, jc = jnp.where(real, bp.i, 0), jnp.where(real, bp.j, 0)
     live = real & p.active[ic] & p.active[jc]
@@ -338,12 +340,11 @@ def free_factor(system: System, state: State):
 def seed_hazard(system: System, state: State):
     """(B,) H_b = sum over clump b's members of their Weibull hazards (``damage.sphere_hazard``:
     closed steel events and open ones at their peak so far). No clumps: shape (0,)."""
-    cp = (system.extra or {}).get(mixture_mod.CLUMPS)
+    cp = mixture_mod.clumps_params(system)
     p = state.particles
     if cp is None or cp.count == 0:
         return jnp.zeros((0,), p.pos.dtype)
-    dp = system.extra[DEVICE]
-    ds = state.extra[DEVICE]
+    dp, ds = device_params_of(system), device_state(system, state)
     h = damage_mod.sphere_hazard(dp.damage, ds.damage, state.wall_hist.max_overlap, dp.steel_estar[p.material],
                                  p.radius)
     nb = cp.count
@@ -353,20 +354,20 @@ def seed_hazard(system: System, state: State):
 
 def _seed_weight(system: System, state: State):
     """(B,) mass of each seed clump active at this state (0 otherwise)."""
-    cp = (system.extra or {}).get(mixture_mod.CLUMPS)
+    cp = mixture_mod.clumps_params(system)
     p = state.particles
     if cp is None or cp.count == 0:
         return jnp.zeros((0,), p.pos.dtype)
-    return jnp.where(state.extra[mixture_mod.CLUMPS].active, cp.mass, 0.0).astype(p.pos.dtype)
+    return jnp.where(mixture_mod.clumps_state(system, state).active, cp.mass, 0.0).astype(p.pos.dtype)
 
 
 def _candidates(system: System, state: State):
     """(N,) bool: active flesh spheres that could pass as single spheres (not clump members,
     smaller than a hole, outside the inlet opening), and (N,) bool flesh inside."""
-    dp = system.extra[DEVICE]
+    dp = device_params_of(system)
     p = state.particles
     n = p.capacity
-    cp = (system.extra or {}).get(mixture_mod.CLUMPS)
+    cp = mixture_mod.clumps_params(system)
     member = (cp.body < cp.count) if (cp is not None and cp.count > 0) else jnp.zeros((n,), bool)
     flesh = p.active & (p.material == dp.flesh_material) & ~member
     return flesh & (p.radius < dp.hole_radius) & ~in_chute(p.pos, dp.dims), flesh
@@ -374,11 +375,12 @@ def _candidates(system: System, state: State):
 
 def _flux_terms(system: System, state: State, band_width):
     """(sliding flux kg/s, weights m_i f_i of the candidates (N,), band s (N,), flesh mass inside)."""
-    dims = system.extra[DEVICE].dims
+    dp = device_params_of(system)
+    dims = dp.dims
     p = state.particles
     cand, flesh = _candidates(system, state)
     wgt = jnp.where(cand, p.mass * free_factor(system, state), 0.0)
-    s = screen_band(system.extra[DEVICE], p, band_width)
+    s = screen_band(dp, p, band_width)
     cell = dims.circumferential_pitch * dims.row_pitch
     lam = dims.hole_diameter * sliding_speed(p) / cell
     return jnp.sum(wgt * s * lam), wgt, s, jnp.sum(jnp.where(flesh, p.mass, 0.0))
@@ -387,9 +389,9 @@ def _flux_terms(system: System, state: State, band_width):
 def window_system(system: System, design: Design, bond_smooth: float) -> System:
     """``system`` with the design set and, for bond_smooth > 0, the bonds' smooth damage."""
     system = set_design(system, design)
-    bp = (system.extra or {}).get(mixture_mod.BONDS)
+    bp = mixture_mod.bonds_params(system)
     if bp is not None and bond_smooth > 0:
-        system = replace(system, extra={**system.extra, mixture_mod.BONDS: replace(bp, smooth=float(bond_smooth))})
+        system = modules.with_params(system, bonds_mod.MODULE, replace(bp, smooth=float(bond_smooth)))
     return system
 
 
@@ -406,10 +408,10 @@ def window_rates(system: System, step_fn, state: State, config: WindowConfig, ch
     second and per kg inside, for comparison), error (the final state's error bits)."""
     H = int(config.horizon)
     dt = system.dt
-    phi = system.extra[DEVICE].dims.open_area
+    phi = device_params_of(system).dims.open_area
     _, _, s0, m0 = _flux_terms(system, state, config.band_width)
     hz0 = seed_hazard(system, state)
-    juice0 = state.extra[DEVICE].juice_m[1]
+    juice0 = device_state(system, state).juice_m[1]
     zero = jnp.zeros((), state.particles.pos.dtype)
 
     def step(sys_, carry):
@@ -427,7 +429,7 @@ def window_rates(system: System, step_fn, state: State, config: WindowConfig, ch
     mbar = mass_sum / H
     k = flux / jnp.where(mbar > 0, mbar, 1.0)
     hz = seed_hazard(system, final)
-    hard = (final.extra[DEVICE].juice_m[1] - juice0) / span / jnp.where(m0 > 0, m0, 1.0)
+    hard = (device_state(system, final).juice_m[1] - juice0) / span / jnp.where(m0 > 0, m0, 1.0)
     return {"k": k, "flux": flux, "flesh_mass": mbar, "hazard_rate": (hz - hz0) / span,
             "seed_weight": _seed_weight(system, state), "hard_rate": hard, "error": final.error}
 
@@ -509,7 +511,7 @@ def collect_snapshots(sep: Separator, count: int, warmup: int, spacing: int, sta
     for _ in range(count):
         st, _ = run_device(sep, machine_time=spacing * dt, segment=spacing, state=st)
         snaps.append(st)
-    speed = float(sep.system.extra[DEVICE].design.speed)
+    speed = float(device_params_of(sep.system).design.speed)
     dtype = sep.system.dt.dtype
     t = jnp.asarray([float(s.time) for s in snaps], dtype)
     return Snapshots(states=_stack(common_neighbours(sep.system, snaps)), speed=jnp.full((count,), speed, dtype),
