@@ -189,12 +189,13 @@ def _require(system, mod):
 
 # ---------------------------------------------------------------- the phases over the tuple
 
-def _moving(phase: str, system: System, state: State, p, ctx: Context):
-    """Phases 0, 1, 4: ``(particles, states)`` after every module's ``phase``."""
+def _moving(phase: Callable, system: System, state: State, p, ctx: Context):
+    """Phases 0, 1, 4: ``(particles, states)`` after ``phase(module)(params, state, particles, ctx)``
+    of every module."""
     st = _stack(system)
     states = list(state.extra or ())
     for k, (m, prm) in enumerate(zip(st.modules, st.params)):
-        p, states[k] = getattr(m, phase)(prm, states[k], p, ctx)
+        p, states[k] = phase(m)(prm, states[k], p, ctx)
     return p, tuple(states)
 
 
@@ -246,11 +247,11 @@ def step(system: System, state: State) -> State:
         raise ConfigError("system.extra: the composed step needs a modules.Stack (mixture.build_parts)")
     dt = system.dt
     ctx = Context(system=system, state=state)
-    p, states = _moving("feed", system, state, state.particles, ctx)
+    p, states = _moving(lambda m: m.feed, system, state, state.particles, ctx)
     state = replace(state, extra=states)
     p = engine_drift(half_kick(p, state.force, state.torque, dt), dt)
     state = replace(state, time=state.time + dt)
-    p, states = _moving("drift", system, state, p, Context(system=system, state=state))
+    p, states = _moving(lambda m: m.drift, system, state, p, Context(system=system, state=state))
     state = replace(state, extra=states)
     nbrs, pair_hist = update_neighbours(system, state, p)
     state = replace(state, nbrs=nbrs, pair_hist=pair_hist)
@@ -259,7 +260,7 @@ def step(system: System, state: State) -> State:
     force, torque, states = loads(system, state, p, force, torque, Context(system=system, state=state))
     state = replace(state, extra=states)
     p = half_kick(p, force, torque, dt)
-    p, states = _moving("kick", system, state, p, Context(system=system, state=state))
+    p, states = _moving(lambda m: m.kick, system, state, p, Context(system=system, state=state))
     error, error_step, error_particle = error_bits(system, state, p, nbrs)
     state = replace(state, particles=p, force=force, torque=torque, pair_hist=pair_hist, wall_hist=wall_hist,
                     wall_force=wall_force, n_contacts=n_contacts, step=state.step + 1, error=error,

@@ -340,7 +340,8 @@ def _after(dp: DeviceParams, ds: DeviceState, p, ctx):
     m = p.mass
     _, fed_n, fed_m, x_fed = feed_stage(ds, p, kind)
     lost = lost_mask(dp, p)
-    flag = modules.Flag(jnp.where(lost.any(), errors.ESCAPED, 0).astype(jnp.int32), jnp.argmax(lost).astype(jnp.int32))
+    flag = modules.Flag(jnp.where(lost.any(), errors.ESCAPED, 0).astype(jnp.int32),
+                        jnp.argmax(lost).astype(jnp.int32))
     peak, compression = load_stage(dp, ds, state, p)  # before anything leaves, so the last contact counts
     dmg = damage_mod.update(dp.damage, ds.damage, state.wall_hist.max_overlap, dp.steel_estar[p.material], p.radius,
                             dp.steel_walls, p.active)
