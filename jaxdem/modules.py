@@ -27,8 +27,9 @@ follow their bodies, bodies follow their inserted or removed members) comes last
 step n), in phases 1-4 with time t + dt and step n, in phase 6 the new state (t + dt, n + 1).
 Its ``extra`` is the tuple of module states at the start of the phase; a module reads another
 one's parameters or state through the accessors (``params_of``, ``state_of``), writes only its
-own. ``ctx.advance`` is False for the initial load evaluation (``initial_loads``): an
-incremental law (bonds) then returns the loads of its stored state without advancing it.
+own. ``ctx.advance`` is False for the initial load evaluation (``mixture.initial_loads``, no
+time passes): a module must not advance its state then; the bonds add nothing (their loads are
+built incrementally from an unloaded start).
 
 Storage: ``System.extra`` is a ``Stack`` (the static module tuple + a tuple of parameters, array
 leaves, so ``jax.grad`` reaches them), ``State.extra`` the tuple of states aligned with it.
