@@ -216,6 +216,8 @@ def loads(system: System, state: State, p, force, torque, ctx: Context):
     st = _stack(system)
     states = list(state.extra or ())
     for k, (m, prm) in enumerate(zip(st.modules, st.params)):
+        if m.update is _no_loads:  # nothing to add: keep the sum (and its rounding) as without the module
+            continue
         f, t, states[k] = m.update(prm, states[k], p, ctx)
         force, torque = force + f, torque + t
     for k, (m, prm) in enumerate(zip(st.modules, st.params)):
