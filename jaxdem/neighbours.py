@@ -118,7 +118,11 @@ def _allocator(spec: NeighbourSpec):
     def allocate(positions, extra_capacity: int = 0):
         nbrs = fns.allocate(positions, extra_capacity=extra_capacity)
         if nbrs.cell_list_fn is not None:
-            nbrs = nbrs.set(cell_list_fn=cell_fns)
+            # jax-md adds the same extra to the cell list's capacity as to the list width; every
+            # rebuild costs N x 27 x cell capacity, so the cell list grows by a quarter of it only
+            # (it is sized from the same positions, so it holds them; an overflow reallocates again)
+            cells = cell_fns.allocate(positions, extra_capacity=int(extra_capacity) // 4)
+            nbrs = nbrs.set(cell_list_fn=cell_fns, cell_list_capacity=cells.cell_capacity)
         return nbrs
 
     return allocate
