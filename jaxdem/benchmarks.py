@@ -1,0 +1,62 @@
+"""BENCHMARKS.md's generated sections, written from the committed raw benchmark JSON.
+
+Each generated section sits between ``<!-- generated:NAME -->`` and ``<!-- end:NAME -->`` and is
+rewritten from its JSON file; text outside the markers is left alone (``render``). Sections:
+``device`` (``device_slice.json``, written by ``experiments.bench_device``; other
+``device_slice_*.json`` files in the same folder are earlier runs of the same command, kept for
+comparison and listed below it with their file name). CLI: ``python -m experiments.bench_report``.
+"""
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+
+def _g(v, digits=3) -> str:
+    return f"{v:.{digits}g}"
+
+
+def device_section(d: dict, others: dict | None = None) -> str:
+    runs = d["runs"]
+    lines = [
+        f"Case: {d['case']}; {d['spheres']} sphere slots, dt {_g(d['dt_s'])} s, skin {1e3 * d['skin_m']:.2f} mm, "
+        f"cutoff {1e3 * d['cutoff_m']:.2f} mm; loaded bed after {d['load_time_s']:g} s of feed "
+        f"({d['fill']['steps']} steps in {d['fill']['wall_s']:.0f} s). Backend {d['backend']}, jax {d['jax']}, "
+        f"{d['affinity']} of {d['cpus']} cores available to the process; peak RSS {d['peak_rss_mb']:.0f} MB.",
+        "",
+        "    python -m experiments.bench_device",
+        "",
+        "| run | list width K | active spheres | ms/step | particle-steps/s | steps per rebuild | rebuild (ms) | pair forces (ms) "
+        "| wall forces (ms) | device stage (ms) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    rows = [("device_slice.json", r) for r in runs]
+    rows += [(name, r) for name, o in sorted((others or {}).items()) for r in o["runs"]]
+    for fname, r in rows:
+        tag = "" if r["neighbour_width"] == d["built_width"] else f" (built {d['built_width']}, reallocated on overflow)"
+        bad = "" if not r["error_bits"] else " **(list overflowed: not valid)**"
+        lines.append(f"| {fname} | {r['neighbour_width']}{tag}{bad} | {r['active_spheres']} | {r['ms_per_step']:.2f} | "
+                     f"{_g(r['particle_steps_per_s'])} | {r['steps_per_rebuild']:.1f} | {r['rebuild_ms']:.1f} | "
+                     f"{r['pair_forces_ms']:.2f} | {r['wall_forces_ms']:.2f} | {r['device_update_ms']:.2f} |")
+    for b in runs:
+        share = b["rebuild_ms"] / b["steps_per_rebuild"] / b["ms_per_step"]
+        lines += ["", f"At K = {b['neighbour_width']} the jax-md rebuild, amortised over "
+                      f"{b['steps_per_rebuild']:.1f} steps, is {100 * share:.0f} % of the step."]
+    return "\n".join(lines)
+
+
+SECTIONS = {"device": ("device_slice.json", device_section)}
+
+
+def render(doc: str, bench: Path) -> str:
+    for name, (fname, fn) in SECTIONS.items():
+        path = bench / fname
+        if not path.exists():
+            continue
+        others = {p.name: json.loads(p.read_text()) for p in sorted(bench.glob(fname.replace(".json", "_*.json")))}
+        body = fn(json.loads(path.read_text()), others)
+        block = f"<!-- generated:{name} -->\n{body}\n<!-- end:{name} -->"
+        pat = re.compile(rf"<!-- generated:{name} -->.*?<!-- end:{name} -->", re.S)
+        doc = pat.sub(lambda _: block, doc) if pat.search(doc) else doc.rstrip() + "\n\n" + block + "\n"
+    return doc

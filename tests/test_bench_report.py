@@ -1,0 +1,25 @@
+"""BENCHMARKS.md's generated sections are rewritten from the raw JSON, idempotently."""
+import json
+
+from jaxdem import benchmarks as bench_report
+
+
+def _bench(ms, rebuild):
+    run = {"neighbour_width": 30, "active_spheres": 3000, "ms_per_step": ms, "particle_steps_per_s": 3000 / (1e-3 * ms),
+           "steps_per_rebuild": 7.0, "rebuild_ms": rebuild, "pair_forces_ms": 3.0, "wall_forces_ms": 1.0,
+           "device_update_ms": 0.1, "error_bits": 0}
+    return {"case": "c", "spheres": 3494, "dt_s": 2.7e-5, "skin_m": 1.2e-3, "cutoff_m": 4.8e-3, "load_time_s": 0.4,
+            "fill": {"steps": 15000, "wall_s": 280.0}, "backend": "cpu", "jax": "0.10.2", "affinity": 1, "cpus": 2,
+            "peak_rss_mb": 2500.0, "built_width": 39, "runs": [run]}
+
+
+def test_generated_section_comes_from_the_json_and_is_idempotent(tmp_path):
+    (tmp_path / "device_slice.json").write_text(json.dumps(_bench(19.4, 92.0)))
+    (tmp_path / "device_slice_old.json").write_text(json.dumps(_bench(23.4, 132.0)))
+    doc = "# Benchmarks\n\nhand-written text\n"
+    once = bench_report.render(doc, tmp_path)
+    assert once.count("<!-- generated:device -->") == 1 and "hand-written text" in once
+    assert "| device_slice.json | 30 (built 39, reallocated on overflow) | 3000 | 19.40 |" in once
+    assert "| device_slice_old.json |" in once and "132.0" in once
+    assert "is 68 % of the step" in once  # 92 / 7 / 19.4
+    assert bench_report.render(once, tmp_path) == once
