@@ -184,30 +184,27 @@ class Dimensions:
         on_axis = (yy * yy + zz * zz) <= 0
         s = rs * jnp.arctan2(jnp.where(on_axis, 1.0, zz), jnp.where(on_axis, 1.0, yy))
         if self.rows_along_axis:
-            q = self.row_spacing_around
             circ = 2.0 * math.pi * rs
-            u = jnp.mod(s, circ) / q - 0.5
-            j0 = jnp.floor(u)
-            best = jnp.inf
-            for dj in (0.0, 1.0):
-                j = j0 + dj
-                sj = (j + 0.5) * q
-                off = jnp.where(jnp.mod(j, 2.0) > 0.5, 0.5 * p, 0.0)
-                xk = off + p * jnp.round((x[0] - off) / p)
-                ds = jnp.mod(s - sj + 0.5 * circ, circ) - 0.5 * circ
-                best = jnp.minimum(best, (x[0] - xk) ** 2 + ds ** 2)
-            return jnp.sqrt(best)
-        u = x[0] / px - 0.5
-        j0 = jnp.floor(u)
-        best = jnp.inf
-        for dj in (0.0, 1.0):
-            j = j0 + dj
-            xj = (j + 0.5) * px
-            off = jnp.where(jnp.mod(j, 2.0) > 0.5, 0.5 * p, 0.0)
-            sk = off + p * jnp.round((s - off) / p)
-            e2 = (x[0] - xj) ** 2 + (s - sk) ** 2
-            best = jnp.minimum(best, e2)
-        return jnp.sqrt(best)
+            return _row_lattice_distance(jnp.mod(s, circ), x[0], self.row_spacing_around, p, wrap=circ)
+        return _row_lattice_distance(x[0], s, px, p)
+
+
+def _row_lattice_distance(across, along, spacing, pitch, wrap: float = 0.0):
+    """Distance from the point (across, along) to the nearest centre of a staggered lattice:
+    rows j at across = (j + 1/2) ``spacing``, row j's centres at along = (j mod 2) pitch/2 + k
+    pitch; the two rows either side are checked. ``wrap`` > 0: ``across`` is periodic with that
+    length (the rows close round the screen)."""
+    j0 = jnp.floor(across / spacing - 0.5)
+    best = jnp.inf
+    for dj in (0.0, 1.0):
+        j = j0 + dj
+        d_across = across - (j + 0.5) * spacing
+        if wrap:
+            d_across = jnp.mod(d_across + 0.5 * wrap, wrap) - 0.5 * wrap
+        off = jnp.where(jnp.mod(j, 2.0) > 0.5, 0.5 * pitch, 0.0)
+        d_along = along - (off + pitch * jnp.round((along - off) / pitch))
+        best = jnp.minimum(best, d_across ** 2 + d_along ** 2)
+    return jnp.sqrt(best)
 
 
 @pytree_dataclass
