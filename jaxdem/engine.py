@@ -59,7 +59,7 @@ class System:
     park: jnp.ndarray  # (N, 3) parking spots of inactive slots (neighbour search only)
     neighbour: NeighbourSpec = static_field()
     allocate: Callable = static_field()
-    extra: object = None  # parameters of modules built on the engine (bonds, clumps, a device), a pytree
+    extra: object = None  # modules.Stack: the static module tuple and its parameters (array leaves); None: none
 
 
 @pytree_dataclass
@@ -78,7 +78,7 @@ class State:
     error: jnp.ndarray  # () int32 bitmask (errors.NONFINITE | ESCAPED | NEIGHBOUR_OVERFLOW)
     error_step: jnp.ndarray  # () int32, first step with an error (-1: none)
     error_particle: jnp.ndarray  # () int32, the particle that caused it (-1: none)
-    extra: object = None  # state of modules built on the engine (bond arrays, clump bodies, counters), a pytree
+    extra: object = None  # tuple of module states aligned with System.extra.modules; None: none
 
 
 # ---------------------------------------------------------------- validation and building
