@@ -24,7 +24,7 @@ def main(argv=None):
     ap.add_argument("--rolling-friction", type=float, default=None)
     ap.add_argument("--surface-energy-scale", type=float, default=1.0, help="factor on every JKR surface energy")
     ap.add_argument("--bonded-flesh", action="store_true")
-    ap.add_argument("--seed", dest="plan", type=int, default=0, help="mixture plan (the factory's random seed)")
+    ap.add_argument("--plan", type=int, default=0, help="mixture plan (the factory's random seed)")
     ap.add_argument("--out", default=None, help="also write the JSON here")
     ap.add_argument("--verbose", action="store_true")
     a = ap.parse_args(argv)

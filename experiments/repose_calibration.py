@@ -20,7 +20,7 @@ from jaxdem.repose_calibration import MATERIAL_PAIR, run_studies
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--bodies", type=int, default=300)
-    ap.add_argument("--seed", dest="plan", type=int, default=0, help="mixture plan (the factory's random seed)")
+    ap.add_argument("--plan", type=int, default=0, help="mixture plan (the factory's random seed)")
     ap.add_argument("--materials", nargs="+", default=["seed", "flesh", "mixture"], choices=list(MATERIAL_PAIR))
     ap.add_argument("--cache", default=os.path.join("experiments", "out", "repose_calibration", "runs.jsonl"))
     ap.add_argument("--out", default=os.path.join("experiments", "out", "repose_calibration", "summary.json"))

@@ -1,7 +1,7 @@
 """Run the seed–flesh separation device.
 
     python -m experiments.separator --speed 110 --gap 3 --angle 5 [--config slice|reduced|full] \
-        [--time 1.0] [--out run.h5] [--json] [--seed 0] [--snapshot-every 0.01] [--float64] \
+        [--time 1.0] [--out run.h5] [--json] [--plan 0] [--snapshot-every 0.01] [--float64] \
         [--flesh-strength PA] [--flesh-shear-strength PA] [--g1-basis product|outlet]
 
 The default is the production model (``slice``: a periodic axial slice of the machine under the
@@ -29,7 +29,7 @@ def main(argv=None) -> int:
     ap.add_argument("--gap", type=float, default=3.0, help="B, scraper-screen gap (mm)")
     ap.add_argument("--angle", type=float, default=5.0, help="C, scraper inclination (deg)")
     ap.add_argument("--time", type=float, default=None, help="machine time (s); default: the config's")
-    ap.add_argument("--seed", type=int, default=0, help="mixture plan seed")
+    ap.add_argument("--plan", type=int, default=0, help="mixture plan (the factory's random draw)")
     ap.add_argument("--out", default="run.h5")
     ap.add_argument("--snapshot-every", type=float, default=0.01, help="s between snapshots")
     ap.add_argument("--segment", type=int, default=200, help="steps per jitted segment")
@@ -64,7 +64,7 @@ def main(argv=None) -> int:
         dio.check_run_options(**{k: getattr(a, k) for k in dio.RUN_OPTIONS})
         if a.feed_mass is not None:
             cfg = dataclasses.replace(cfg, feed_mass=a.feed_mass)
-        case = Case(speed=a.speed, gap=a.gap, angle=a.angle, plan=a.seed, flesh_strength=a.flesh_strength,
+        case = Case(speed=a.speed, gap=a.gap, angle=a.angle, plan=a.plan, flesh_strength=a.flesh_strength,
                     flesh_shear_strength=a.flesh_shear_strength, time=a.time, config=a.config,
                     cohesion_scale=a.cohesion_scale)
         doc = run_case(case, cfg, out=a.out, snapshot_every=a.snapshot_every, segment=a.segment,

@@ -1,9 +1,9 @@
 """One-factor sweeps of the seed paper's section 3.2 on the device model, and a markdown report.
 
-    python -m experiments.sweeps [--config reduced] [--time 0.5] [--seeds 0] [--out experiments/out/sweeps]
+    python -m experiments.sweeps [--config reduced] [--time 0.5] [--plans 0] [--out experiments/out/sweeps]
 
 Runs the 7 designs of ``design.sweeps`` (the centre and each factor at its other two levels)
-once per mixture plan (``--seeds``: the factory's random seeds). All runs share one compiled
+once per mixture plan (``--plans``: the factory's random draws). All runs share one compiled
 step (the design is an array leaf of the walls, the mixture plan is the same), so only the first
 pays for compilation. Each run's outcomes go to ``<out>/<name>.json`` (a finished run is not
 repeated); ``<out>/report.md`` is ``design.sweeps.report`` (a trend is resolved only against the
@@ -64,7 +64,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--config", choices=("reduced", "full"), default="reduced")
     ap.add_argument("--time", type=float, default=0.5)
-    ap.add_argument("--seeds", dest="plans", type=int, nargs="+", default=[0],
+    ap.add_argument("--plans", type=int, nargs="+", default=[0],
                     help="mixture plans (the factory's random seeds); >= 3 for a trend verdict")
     ap.add_argument("--out", default="experiments/out/sweeps")
     ap.add_argument("--report-only", action="store_true")

@@ -26,7 +26,7 @@ BAD = [
     (["--snapshot-every", "-1"], "--snapshot-every"),
     (["--snapshot-every", "0"], "--snapshot-every"),
     (["--segment", "0"], "--segment"),
-    (["--seed", "-3"], "--seed"),
+    (["--plan", "-3"], "--plan"),
     (["--feed-mass", "-0.1"], "--feed-mass"),
     (["--flesh-strength", "0"], "--flesh-strength"),
     (["--flesh-shear-strength", "-5"], "--flesh-shear-strength"),

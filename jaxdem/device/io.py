@@ -107,11 +107,11 @@ def read_run(path) -> dict:
 
 #: Run options that must be finite and > 0 when given (None: the config's default).
 _POSITIVE = ("time", "snapshot_every", "feed_mass", "flesh_strength", "flesh_shear_strength")
-RUN_OPTIONS = _POSITIVE + ("segment", "seed")
+RUN_OPTIONS = _POSITIVE + ("segment", "plan")
 
 
 def check_run_options(time=None, snapshot_every=None, feed_mass=None, flesh_strength=None,
-                      flesh_shear_strength=None, segment=200, seed=0) -> None:
+                      flesh_shear_strength=None, segment=200, plan=0) -> None:
     """ConfigError naming the command-line option for a value outside its range (the design
     factors and the config are checked where they are built)."""
     values = dict(time=time, snapshot_every=snapshot_every, feed_mass=feed_mass, flesh_strength=flesh_strength,
@@ -121,8 +121,8 @@ def check_run_options(time=None, snapshot_every=None, feed_mass=None, flesh_stre
             raise ConfigError(f"--{name.replace('_', '-')}: must be finite and > 0, got {v}")
     if int(segment) != segment or segment < 1:
         raise ConfigError(f"--segment: must be an integer >= 1, got {segment}")
-    if int(seed) != seed or seed < 0:
-        raise ConfigError(f"--seed: the mixture plan must be an integer >= 0, got {seed}")
+    if int(plan) != plan or plan < 0:
+        raise ConfigError(f"--plan: the mixture plan must be an integer >= 0, got {plan}")
 
 
 def strict_json(obj):

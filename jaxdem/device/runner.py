@@ -106,7 +106,7 @@ def run_case(case: Case, config: SeparatorConfig | None = None, out: str | Path 
     snapshots and the ParaView XDMF next to it. ConfigError names a bad field."""
     cfg = config or CONFIGS[case.config]
     dio.check_run_options(time=case.time, snapshot_every=snapshot_every, flesh_strength=case.flesh_strength,
-                          flesh_shear_strength=case.flesh_shear_strength, segment=segment, seed=case.plan)
+                          flesh_shear_strength=case.flesh_shear_strength, segment=segment, plan=case.plan)
     t_build = _time.perf_counter()
     sep = build_separator(cfg, case.speed, case.gap, case.angle, plan=case.plan, dtype=dtype,
                           materials=case_materials(case, dtype),
