@@ -38,7 +38,7 @@ def _parser():
     p.add_argument("--candidates", help="comma-separated subset of the extension library")
     p.add_argument("--folds", type=int, default=5, help="k of the group k-fold cross-validation (default 5)")
     p.add_argument("--alpha", type=float, default=0.01, help="significance level of the verdict (default 0.01)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the fold assignment")
+    p.add_argument("--rng", type=int, default=0, help="random seed of the fold assignment")
     p.add_argument("--float32", action="store_true", help="simulate in float32 (default float64)")
     return p
 
@@ -71,7 +71,7 @@ def main(argv=None) -> int:
     doc, res = {}, None
     if "impact" in data:
         res = discrepancy(data["impact"], baseline, candidates=cands, k_folds=args.folds, alpha=args.alpha,
-                          seed=args.seed)
+                          seed=args.rng)
         doc = to_json(res)
     other = {}
     for kind, ds in data.items():
