@@ -18,6 +18,8 @@ import jaxdem
 from jaxdem import engine
 from jaxdem.contact import hertz_mindlin
 from jaxdem.device import separator as sep_mod
+from jaxdem.neighbours import remap_history, search_positions
+from jaxdem.pytree import replace
 
 F64 = jnp.float64
 
@@ -96,3 +98,20 @@ def test_sizing_lattice_never_folds_in_a_periodic_slice():
     g = sep_mod.sizing_lattice(sep.state.particles.capacity, s, spec.box, spec.period)
     assert g[:, 0].max() - g[:, 0].min() <= spec.period - s + 1e-12
     assert sep.state.nbrs.idx.shape[1] == int(26 * spec.capacity_multiplier)
+
+
+def test_cell_list_capacity_changes_no_force():
+    """A reallocation may size the cell list differently (``neighbours`` grows it by a quarter
+    of the list's extra): the candidates' order changes, the forces do not (1e-9, float64)."""
+    p, mats = _clumpy_packing(seed=13)
+    system, state = _build(p, mats, True)
+    q = search_positions(p.pos, p.active, system.lo, system.park)
+    small, big = system.allocate(q), system.allocate(q, extra_capacity=40)
+    assert big.cell_list_capacity > small.cell_list_capacity
+    outs = []
+    for nb in (small, big):
+        st = replace(state, nbrs=nb, pair_hist=remap_history(state.nbrs.idx, nb.idx, state.pair_hist))
+        outs.append(engine.initial_forces(system, st))
+    for a, b in ((outs[0].force, outs[1].force), (outs[0].torque, outs[1].torque)):
+        a, b = np.asarray(a), np.asarray(b)
+        assert np.max(np.abs(a - b)) <= 1e-9 * np.max(np.abs(b))
