@@ -53,8 +53,7 @@ def stages(sep, state) -> dict:
                                                           period=system.neighbour.period)[0]),
         "wall_forces_ms": 1e3 * _best(lambda: wall_forces(system.wall_law, system.walls, p, system.materials,
                                                           state.wall_hist, state.time, system.dt)[0]),
-        "device_update_ms": 1e3 * _best(lambda: jax.tree_util.tree_leaves(
-            (sep_mod.device_update(system, state).particles, sep_mod.device_update(system, state).extra))),
+        "device_update_ms": 1e3 * _best(lambda: jax.tree_util.tree_leaves(sep_mod.device_update(system, state))),
     }
 
 
