@@ -22,8 +22,9 @@ import jax
 
 
 def main(argv=None) -> int:
+    from jaxdem.device.separator import CONFIGS
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--config", choices=("slice", "slice-axial", "reduced", "full", "drum3"), default="slice",
+    ap.add_argument("--config", choices=tuple(CONFIGS), default="slice",
                     help="slice: the production model (periodic axial slice); reduced: 80 mm drum; full: 1150 mm; drum3: the slice's non-periodic check")
     ap.add_argument("--speed", type=float, default=110.0, help="A, roller speed (r/min)")
     ap.add_argument("--gap", type=float, default=3.0, help="B, scraper-screen gap (mm)")
@@ -54,7 +55,6 @@ def main(argv=None) -> int:
 
     from jaxdem.device import io as dio
     from jaxdem.device.runner import Case, run_case
-    from jaxdem.device.separator import CONFIGS
     from jaxdem.errors import ConfigError
 
     cfg = CONFIGS[a.config]

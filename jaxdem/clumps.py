@@ -336,8 +336,16 @@ def _feed(params: ClumpParams, cs: ClumpState, p, ctx):
     # a member's velocity is its body's: members are inserted with the feed velocity and no spin
     seg = jnp.where(member_mask(params), params.body, nb)
     first = jax.ops.segment_min(jnp.arange(n, dtype=jnp.int32), seg, nb + 1)[:nb]
-    vel = p.vel[jnp.clip(first, 0, n - 1)]
-    return p, activate(params, cs, new, cs.pos, cs.quat, vel)
+    first = jnp.clip(first, 0, n - 1)
+    vel = p.vel[first]
+    # A feeder that put the body in another cell than planned (``factory`` with ``free_cells``)
+    # moved its members by whole cells: the body follows its first member. Within 1 um of the
+    # planned place the planned state is kept as it is (bit for bit).
+    arm = jnp.einsum("bij,bj->bi", quat_to_matrix(cs.quat), params.offset[first])
+    moved_to = p.pos[first] - arm
+    moved = jnp.max(jnp.abs(moved_to - cs.pos), axis=1) > 1e-6
+    pos = jnp.where(moved[:, None], moved_to, cs.pos)
+    return p, activate(params, cs, new, pos, cs.quat, vel)
 
 
 def _drift(params: ClumpParams, cs: ClumpState, p, ctx):

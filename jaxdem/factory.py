@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -64,7 +65,11 @@ class InsertParams:
     mass: jnp.ndarray  # (P,) kg
     clump: jnp.ndarray  # (P,) int32 clump index of a seed, B for flesh
     velocity: jnp.ndarray  # (3,) feed velocity
+    cells: jnp.ndarray = None  # (S, 3) cell centres (free_cells)
+    cell_of: jnp.ndarray = None  # (P,) int32 the body's planned cell (free_cells)
+    cell_clearance: jnp.ndarray = None  # () a cell takes any body when clear within this of its centre
     candidates: int = static_field(default=4)
+    free_cells: bool = static_field(default=False)  # a due body takes the next clear cell, not only its own
 
     @property
     def count(self) -> int:
@@ -129,6 +134,16 @@ def _cells(lo, hi, cell):
     gx, gy, gz = np.meshgrid(*g, indexing="ij")
     c = np.stack([gx.ravel(), gy.ravel(), gz.ravel()], 1)
     return c[np.lexsort((c[:, 0], c[:, 1], c[:, 2]))]  # bottom layer first
+
+
+def _within_annulus(cells: np.ndarray, cell: np.ndarray, about_axis) -> np.ndarray:
+    """(S,) bool: the cell (centre, edges ``cell``) lies within r_in <= |(y, z)| <= r_out."""
+    r_in, r_out = (float(v) for v in about_axis)
+    if not (0.0 <= r_in < r_out and np.isfinite(r_out)):
+        raise ConfigError(f"about_axis: need 0 <= r_in < r_out (m), got {about_axis}")
+    rho = np.hypot(cells[:, 1], cells[:, 2])
+    half_diag = 0.5 * float(np.hypot(cell[1], cell[2]))
+    return (rho - half_diag >= r_in) & (rho + half_diag <= r_out)
 
 
 def _check(total_mass, seed_fraction, region, rate, orientation, candidates, clearance):
@@ -288,10 +303,11 @@ def build_modules(lay: SphereLayout, templates, sites, quats, materials: Materia
 
 
 def feed_schedule(lay: SphereLayout, templates, sites, half, piece_mass, rate: float, orientation: str,
-                  clearance: float, velocity, capacity: int, candidates: int, dtype):
+                  clearance: float, velocity, capacity: int, candidates: int, dtype, cells=None):
     """``(InsertParams, InsertState)``: body k due at (mass of bodies 0..k-1) / rate; its cell
     must be clear within its reach (bounding radius; aligned: at most the half diagonal of its
-    box) plus ``clearance``."""
+    box) plus ``clearance``. ``cells`` (S, 3): the cell centres, given for a free-cell feed
+    (a due body goes to the next clear cell, ``insert``)."""
     n_pieces = len(templates)
     pad = capacity - len(lay.radius)
     due = np.concatenate([[0.0], np.cumsum(piece_mass)[:-1]]) / rate
@@ -303,6 +319,11 @@ def feed_schedule(lay: SphereLayout, templates, sites, half, piece_mass, rate: f
                        mass=jnp.asarray(piece_mass, dtype),
                        clump=jnp.asarray(np.where(lay.clump_of_piece >= 0, lay.clump_of_piece, lay.n_clumps), jnp.int32),
                        velocity=jnp.asarray(velocity, dtype), candidates=int(candidates))
+    if cells is not None:
+        cell_of = np.arange(n_pieces) % len(cells)
+        reach_from_centre = keep_clear + np.linalg.norm(sites - cells[cell_of], axis=1)
+        ins = replace(ins, cells=jnp.asarray(cells, dtype), cell_of=jnp.asarray(cell_of, jnp.int32),
+                      cell_clearance=jnp.asarray(reach_from_centre.max(), dtype), free_cells=True)
     return ins, InsertState(next=jnp.zeros((), jnp.int32), mass=jnp.zeros((), dtype))
 
 
@@ -310,7 +331,7 @@ def mixture(materials: MaterialTable, total_mass: float, seed_fraction: float, r
             plan: int = 0, velocity=(0.0, 0.0, 0.0), clearance: float = 0.5e-3, candidates: int = 4,
             seed_body: bodies_mod.Template | None = None, flesh_options: dict | None = None,
             extra_capacity: int = 0, orientation: str = "random", flesh_rigid: bool = False,
-            dtype=jnp.float32) -> Mixture:
+            about_axis: tuple | None = None, free_cells: bool = False, dtype=jnp.float32) -> Mixture:
     """Plan a mixture of ``total_mass`` kg with ``seed_fraction`` of it in seeds, in the box
     ``region = (lo, hi)``; at once (``rate=None``) or fed at ``rate`` kg/s (module docstring).
 
@@ -320,7 +341,10 @@ def mixture(materials: MaterialTable, total_mass: float, seed_fraction: float, r
     ``"aligned"`` (body axes on the world axes, seeds lying flat, box cells of the largest extent
     per axis: several times denser for flat seeds). ``flesh_rigid``: flesh cubes as rigid clumps
     instead of bonded spheres (valid while no bond would break, e.g. in a heap; it lifts the
-    bonds' time-step limit).
+    bonds' time-step limit). ``about_axis = (r_in, r_out)`` (m): keep only the cells that lie
+    wholly at distances r_in..r_out from the x axis (a feed inside a drum, between shaft and bed).
+    ``free_cells`` (fed only): a due body goes to the next clear cell in turn instead of waiting
+    for its own (``insert``): the rate holds where blades or the bed block cells for a while.
 
     ``seed_body``: the seed template (default ``bodies.seed_template()``); ``flesh_options``:
     keyword arguments of ``bodies.flesh_template``. Raises ConfigError naming the field for a
@@ -338,6 +362,8 @@ def mixture(materials: MaterialTable, total_mass: float, seed_fraction: float, r
     n_pieces = len(templates)
     quats, half, cell = plan_cells(rng, templates, orientation, clearance)
     cells = _cells(lo, hi, cell)
+    if about_axis is not None:
+        cells = cells[_within_annulus(cells, cell, about_axis)]
     if len(cells) == 0:
         raise ConfigError(f"region: {hi - lo} m holds no cell of {cell} m (the largest body plus clearance)")
     if rate is None and len(cells) < n_pieces:
@@ -353,7 +379,7 @@ def mixture(materials: MaterialTable, total_mass: float, seed_fraction: float, r
     piece_mass = np.array([t.mass for t in templates])
     ins, ins_state = (None, None) if at_once else feed_schedule(
         lay, templates, sites, half, piece_mass, rate, orientation, clearance, velocity, capacity,
-        min(candidates, len(cells)), dtype)
+        min(candidates, len(cells)), dtype, cells=cells if free_cells else None)
     return Mixture(particles=particles, bonds=bparams, bond_state=bstate, exclusion_width=width, clumps=cparams,
                    clump_state=cstate, insert=ins, insert_state=ins_state,
                    piece=_pad(lay.piece, capacity - len(lay.radius), -1), piece_kind=kinds, piece_mass=piece_mass,
@@ -361,34 +387,89 @@ def mixture(materials: MaterialTable, total_mass: float, seed_fraction: float, r
                    cell=cell, n_cells=len(cells))
 
 
+def _free_cell_insert(ip: InsertParams, ist: InsertState, p: Particles, time, walls, period):
+    """``(ok (C,), c (C,), shift (C, 3))``: the due candidates, in order, each moved from its
+    planned cell to the next clear one (search from cell ``next mod S``, so the cells take
+    turns); a cell is clear when no active sphere and no wall comes within
+    ``cell_clearance`` (the largest reach of a body from its cell's centre plus the clearance)
+    of its centre. Bodies never share a cell, so inserted bodies never overlap."""
+    n_p, n_c = ip.count, ip.cells.shape[0]
+    cand = ist.next + jnp.arange(ip.candidates)
+    valid = cand < n_p
+    c = jnp.where(valid, cand, 0)
+    due = jnp.cumprod((valid & (ip.due[c] <= time)).astype(jnp.int32)).astype(bool)
+    d = p.pos[None, :, :] - ip.cells[:, None, :]
+    if period:
+        d = d.at[..., 0].set(d[..., 0] - period * jnp.round(d[..., 0] / period))
+    free = jnp.where(p.active[None, :], jnp.sqrt(jnp.sum(d ** 2, -1)) - p.radius[None, :], jnp.inf)
+    clear = jnp.min(free, axis=1) >= ip.cell_clearance
+    for w in walls:
+        clear = clear & (jax.vmap(lambda x, w=w: w.distance(x, time))(ip.cells) >= ip.cell_clearance)
+    start = jnp.mod(ist.next, n_c)
+    order = jnp.mod(start + jnp.arange(n_c), n_c)
+    rank = jnp.cumsum(clear[order].astype(jnp.int32))
+    k = jnp.searchsorted(rank, jnp.arange(1, ip.candidates + 1))  # the i-th clear cell in turn
+    ok = due & (k < n_c)
+    j = order[jnp.clip(k, 0, n_c - 1)]
+    shift = jnp.where(ok[:, None], ip.cells[j] - ip.cells[ip.cell_of[c]], 0.0)
+    return ok, c, shift
+
+
 def insert(ip: InsertParams, ist: InsertState, particles: Particles, time, cparams: ClumpParams | None = None,
-           cstate: ClumpState | None = None):
+           cstate: ClumpState | None = None, walls: tuple = (), period: float = 0.0):
     """Insert the next due bodies whose cells are clear (module docstring); jittable.
+
+    ``walls``: the system's walls (``geometry.Wall``) at ``time``; a cell is clear only where
+    every wall's signed distance from its centre is at least the body's reach plus the
+    clearance too (a feed inside a machine, between moving blades). ``period`` > 0: x is
+    periodic with that length (unwrapped positions; distances to the nearest image).
 
     Returns ``(particles, insert_state, clump_state, inserted)`` with ``inserted`` (N,) bool the
     slots switched on in this call.
     """
     p = particles
     n_p = ip.count
+    if ip.free_cells:
+        ok, c, shift = _free_cell_insert(ip, ist, p, time, walls, period)
+        return _switch_on(ip, ist, p, ok, c, shift, cparams, cstate)
     cand = ist.next + jnp.arange(ip.candidates)
     valid = cand < n_p
     c = jnp.where(valid, cand, 0)
     due = ip.due[c] <= time
     site = ip.site[c]
     # distance from each candidate's site to each active sphere's surface (inactive: never blocks)
-    free = jnp.sqrt(jnp.sum((p.pos[None, :, :] - site[:, None, :]) ** 2, -1)) - p.radius[None, :]
+    d = p.pos[None, :, :] - site[:, None, :]
+    if period:
+        d = d.at[..., 0].set(d[..., 0] - period * jnp.round(d[..., 0] / period))
+    free = jnp.sqrt(jnp.sum(d ** 2, -1)) - p.radius[None, :]
     free = jnp.where(p.active[None, :], free, jnp.inf)
     clear = jnp.min(free, axis=1) >= ip.clearance[c]
+    for w in walls:
+        clear = clear & (jax.vmap(lambda x, w=w: w.distance(x, time))(site) >= ip.clearance[c])
     ok = jnp.cumprod((valid & due & clear).astype(jnp.int32)).astype(bool)
+    return _switch_on(ip, ist, p, ok, c, None, cparams, cstate)
+
+
+def _switch_on(ip: InsertParams, ist: InsertState, p: Particles, ok, c, shift, cparams, cstate):
+    """Activate the slots of the candidates ``c`` (C,) where ``ok``, moved by ``shift`` (C, 3)
+    (None: in their planned cells)."""
+    n_p = ip.count
     new_piece = jnp.zeros((n_p + 1,), bool).at[jnp.where(ok, c, n_p)].set(True)[:n_p]
     slot_new = jnp.concatenate([new_piece, jnp.zeros((1,), bool)])[ip.piece]
     m = slot_new[:, None]
-    p = replace(p, active=p.active | slot_new, pos=jnp.where(m, ip.pos0, p.pos),
+    pos0 = ip.pos0
+    if shift is not None:
+        by_piece = jnp.zeros((n_p + 1, 3), pos0.dtype).at[jnp.where(ok, c, n_p)].set(shift)
+        pos0 = pos0 + by_piece[ip.piece]
+    p = replace(p, active=p.active | slot_new, pos=jnp.where(m, pos0, p.pos),
                 vel=jnp.where(m, ip.velocity, p.vel), angvel=jnp.where(m, 0.0, p.angvel))
     if cparams is not None and cparams.count > 0:
         nb = cparams.count
         body_new = jnp.zeros((nb + 1,), bool).at[jnp.where(new_piece, ip.clump, nb)].set(True)[:nb]
-        cstate = activate(cparams, cstate, body_new, cstate.pos, cstate.quat,
+        pos = cstate.pos
+        if shift is not None:
+            pos = pos + jnp.zeros((nb + 1, 3), pos.dtype).at[jnp.where(ok, ip.clump[c], nb)].set(shift)[:nb]
+        cstate = activate(cparams, cstate, body_new, pos, cstate.quat,
                           jnp.broadcast_to(ip.velocity, cstate.vel.shape))
     ist = InsertState(next=ist.next + jnp.sum(ok).astype(jnp.int32),
                       mass=ist.mass + jnp.sum(jnp.where(new_piece, ip.mass, 0.0)))
@@ -400,7 +481,8 @@ def _init(ip: InsertParams, particles) -> InsertState:
 
 
 def _feed(ip: InsertParams, ist: InsertState, particles: Particles, ctx):
-    p, ist, _, _ = insert(ip, ist, particles, ctx.state.time)
+    p, ist, _, _ = insert(ip, ist, particles, ctx.state.time, walls=ctx.system.walls,
+                          period=ctx.system.neighbour.period)
     return p, ist
 
 

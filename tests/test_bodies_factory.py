@@ -242,14 +242,22 @@ def test_feeding_at_a_mass_rate():
 # ---------------------------------------------------------------- the factory's output is pinned
 
 def _digest(mix) -> str:
-    """sha256 (first 16 hex digits) of every array the factory returns, bytes, dtypes and shapes."""
+    """sha256 (first 16 hex digits) of every array the factory returns: dtypes, shapes, integers
+    and booleans bit for bit, floats to 12 significant digits (float64) or 6 (float32). numpy's
+    SIMD trigonometry differs in the last bit between CPUs (AVX-512 or not), so whole bytes
+    would pin the machine, not the plan; a reordered or changed random draw moves values by
+    far more than 1e-6."""
     h = hashlib.sha256()
     parts = (mix.particles, mix.bonds, mix.bond_state, mix.clumps, mix.clump_state, mix.insert, mix.insert_state)
     for leaf in jax.tree_util.tree_leaves(parts) + [mix.piece, mix.piece_kind, mix.piece_mass, mix.cell,
                                                      np.asarray([mix.n_cells, mix.exclusion_width])]:
         a = np.ascontiguousarray(np.asarray(leaf))
         h.update(str((a.dtype, a.shape)).encode())
-        h.update(a.tobytes())
+        if np.issubdtype(a.dtype, np.floating):
+            fmt = "%.11e" if a.dtype == np.float64 else "%.5e"
+            h.update(" ".join(np.char.mod(fmt, a.ravel() + 0.0)).encode())  # + 0.0: -0.0 prints as 0
+        else:
+            h.update(a.tobytes())
     return h.hexdigest()[:16]
 
 
@@ -273,13 +281,14 @@ PINNED_CASES = {
     "rate_f32": dict(total_mass=0.08, seed_fraction=0.3, region=((-0.03, -0.03, 0.1), (0.03, 0.03, 0.12)),
                      rate=2.0, velocity=(0.5, 0.0, -1.0), extra_capacity=3, dtype=jnp.float32),
 }
-# Recorded from the factory before it was split into pieces (numpy 2 on x86-64). A change of any
-# bit of any returned array, e.g. from a reordered random draw, changes the digest.
+# The digests were first recorded bit for bit from the factory before it was split into pieces,
+# and the split factory matched them; they were re-recorded (2026-12-16, commit f100f5b) with
+# floats to 12 / 6 significant digits (``_digest``) when a CPU without AVX-512 changed last bits.
 PINNED = {
-    ("at_once", 0): "8001dd6b6c9174da", ("at_once", 7): "c52e5d2f56330f97",
-    ("aligned_spare", 0): "e423d329d0300066", ("aligned_spare", 7): "db4f84a479428cfe",
-    ("rate_rigid", 0): "a897282331a04e1f", ("rate_rigid", 7): "0d25446ade7e33ac",
-    ("rate_f32", 0): "0d10859efbc42583", ("rate_f32", 7): "882b68557abc10db",
+    ("at_once", 0): "975d19e1c5bc593a", ("at_once", 7): "3dfc163997b926c6",
+    ("aligned_spare", 0): "a9276d678d25c01a", ("aligned_spare", 7): "60cda3981db0d6c4",
+    ("rate_rigid", 0): "88ef772c7e85c88f", ("rate_rigid", 7): "4c3b84944c7b484c",
+    ("rate_f32", 0): "42da32671b8cd0e0", ("rate_f32", 7): "3cd31ca65a4b6bc5",
 }
 
 

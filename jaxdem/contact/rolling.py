@@ -19,6 +19,9 @@ from .base import ROLLING, Accum, ContactHistory, ContactInput, safe_norm
 
 @pytree_dataclass
 class RollingTypeA:
+    """The type A torque pair of the module docstring; ``smooth`` (rad/s, static) > 0 rounds
+    w_hat near zero spin. Shapes: one contact, scalars and (3,) vectors."""
+
     smooth: float = static_field(default=0.0)
     stage: int = static_field(default=ROLLING)
 

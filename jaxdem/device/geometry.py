@@ -35,6 +35,9 @@ fields with the values below, chosen and exposed):
   the blade's leading face push the mixture towards +x, the seed outlet, for omega > 0). A flat
   plate tilted by C would cut the screen at its ends (its edge leaves the tip circle by
   (L sin C / 2)^2 / (2 R_tip)); the helical strip keeps the gap B everywhere.
+  Without ``inlet_opening`` the screen is closed all round and the mixture is fed inside the
+  drum (``separator.feed_region``): a slice of the machine downstream of its inlet, where the
+  material arrives along the axis, not through an opening over the slice's whole length.
 * End wall at the inlet (the plane x = 0). The seed end (x = L) is open: it is the seed outlet.
 
 Periodic slice (``Dimensions.periodic``): an axial slice of the machine, periodic along x with
@@ -95,6 +98,7 @@ class Dimensions:
     helix_segments: int = 1  # helical blade segments per period (periodic slice only)
     axial_path: float = 0.850  # m, inlet-to-outlet path of the machine (1150 - 300 mm); periodic slice
     rows_along_axis: bool = False  # hole rows run along the axis (else round the circumference)
+    inlet_opening: bool = True  # False: the screen is closed all round and the feed is inside the drum
 
     @property
     def circumferential_pitch(self) -> float:
@@ -142,7 +146,7 @@ class Dimensions:
             v = getattr(self, f.name)
             if f.name == "outlet_margin":
                 ok = v >= 0
-            elif f.name in ("periodic", "rows_along_axis"):
+            elif f.name in ("periodic", "rows_along_axis", "inlet_opening"):
                 ok = isinstance(v, bool)
             elif f.name == "helix_segments":
                 ok = isinstance(v, int) and v >= 1
@@ -315,9 +319,12 @@ def seam_jump(design: Design, dims: Dimensions):
 
 
 def screen_shape(dims: Dimensions, dtype=jnp.float32):
-    """The screen (free inside rho < R_s) with the inlet opening and chute cut out of it."""
+    """The screen (free inside rho < R_s) with the inlet opening and chute cut out of it (a
+    closed cylinder without ``inlet_opening``)."""
     rs = dims.screen_radius
     cyl = CylinderInside(jnp.zeros(3, dtype), jnp.array([1.0, 0.0, 0.0], dtype), jnp.asarray(rs, dtype))
+    if not dims.inlet_opening:
+        return cyl
     z_lo = math.sqrt(rs ** 2 - (0.5 * dims.inlet_width) ** 2) - 0.01  # below the opening's edges
     z_hi = rs + dims.chute_height
     # a periodic slice's opening runs along the whole axis: a box far longer than any unwrapped x
@@ -330,6 +337,8 @@ def screen_shape(dims: Dimensions, dtype=jnp.float32):
 
 def in_chute(x, dims: Dimensions):
     """True where the point is in the inlet chute's column above the drum (outside the screen)."""
+    if not dims.inlet_opening:
+        return jnp.zeros(x.shape[:-1], bool)
     if dims.periodic:
         return (jnp.abs(x[..., 1]) <= 0.5 * dims.inlet_width) & (x[..., 2] > 0.0)
     return ((x[..., 0] >= 0.0) & (x[..., 0] <= dims.inlet_length) & (jnp.abs(x[..., 1]) <= 0.5 * dims.inlet_width)

@@ -109,6 +109,9 @@ class SeparatorConfig:
     feed_time: float = 0.3  # s over which the feed is due (the rate is feed_mass / feed_time)
     machine_time: float = 0.5  # s, default run length
     feed_speed: float = 1.5  # m/s downward speed of the bodies leaving the feeder
+    feed_radius: float = 0.135  # m, outer radius of the insertion annulus of a closed screen's feed
+    free_cells: bool = False  # a due body takes the next clear feed cell (factory.mixture), not only its own
+    feed_candidates: int = 4  # bodies the feed may insert per step
     dt_fraction: float = 1.0  # dt = dt_fraction x min(0.4 x Rayleigh, bonds' critical step)
     sieve_tolerance: float = 2e-4  # m, how close to the screen a sphere must be to be sieved
     lost_margin: float = 1e-3  # m
@@ -122,7 +125,7 @@ class SeparatorConfig:
     def validate(self):
         self.dims.validate()
         for name in ("feed_mass", "feed_time", "machine_time", "feed_speed", "dt_fraction", "sieve_tolerance",
-                     "lost_margin", "neighbour_spacing"):
+                     "lost_margin", "neighbour_spacing", "feed_radius"):
             v = getattr(self, name)
             if not (v > 0 and math.isfinite(v)):
                 raise ConfigError(f"config.{name}: must be finite and > 0, got {v}")
@@ -134,6 +137,12 @@ class SeparatorConfig:
             raise ConfigError(f"config.smoothing: must be >= 0, got {self.smoothing}")
         if not (self.scratch_scale > 0 and math.isfinite(self.scratch_scale)):
             raise ConfigError(f"config.scratch_scale: must be finite and > 0 N, got {self.scratch_scale}")
+        if not (isinstance(self.feed_candidates, int) and self.feed_candidates >= 1):
+            raise ConfigError(f"config.feed_candidates: must be an integer >= 1, got {self.feed_candidates}")
+        lo = self.dims.shaft_radius + 0.01
+        if not (lo < self.feed_radius < self.dims.screen_radius):
+            raise ConfigError(f"config.feed_radius: must lie between the shaft + 10 mm and the screen "
+                              f"({lo:.3f} .. {self.dims.screen_radius:.3f} m), got {self.feed_radius}")
         if self.g1_basis not in G1_BASES:
             raise ConfigError(f"config.g1_basis: must be one of {G1_BASES}, got {self.g1_basis!r}")
         return self
@@ -177,7 +186,14 @@ SLICE_AXIAL_LENGTH = 3 * _AXIAL_DIMS.axial_period
 SLICE_AXIAL = dataclasses.replace(
     SLICE, name="slice-axial", feed_mass=FULL_FEED_MASS * SLICE_AXIAL_LENGTH / FULL_LENGTH,
     dims=dataclasses.replace(_AXIAL_DIMS, length=SLICE_AXIAL_LENGTH, inlet_length=SLICE_AXIAL_LENGTH))
-CONFIGS = {"slice": SLICE, "full": FULL, "reduced": REDUCED, "drum3": VALIDATION, "slice-axial": SLICE_AXIAL}
+#: The slice with the screen closed all round (``Dimensions.inlet_opening`` False) and the feed
+#: inside the drum, between the shaft and ``feed_radius``: a slice of the machine downstream of
+#: its inlet. With an opening over the whole slice (``SLICE``) the bed that co-rotates with the
+#: scrapers is flung into the chute every turn (about half the spheres sit there after 0.85 s),
+#: out of the screen's reach; in the machine the opening is over the first 300 mm only.
+SLICE_CLOSED = dataclasses.replace(SLICE, name="slice-closed", feed_speed=0.5, free_cells=True,
+                                   dims=dataclasses.replace(SLICE.dims, inlet_opening=False))
+CONFIGS = {"slice": SLICE, "slice-closed": SLICE_CLOSED, "full": FULL, "reduced": REDUCED, "drum3": VALIDATION, "slice-axial": SLICE_AXIAL}
 
 
 # ---------------------------------------------------------------- pytrees
@@ -458,24 +474,34 @@ class Separator:
 
 def _domain(dims: Dimensions, margin: float = 0.02):
     rs = dims.screen_radius
+    top = rs + (dims.chute_height if dims.inlet_opening else 0.0) + margin
     if dims.periodic:  # x: exactly one period
-        return ((0.0, -rs - margin, -rs - margin), (dims.length, rs + margin, rs + dims.chute_height + margin))
-    return ((-margin, -rs - margin, -rs - margin), (dims.outlet_x + margin, rs + margin, rs + dims.chute_height + margin))
+        return ((0.0, -rs - margin, -rs - margin), (dims.length, rs + margin, top))
+    return ((-margin, -rs - margin, -rs - margin), (dims.outlet_x + margin, rs + margin, top))
 
 
 def perforated_area(dims: Dimensions) -> float:
     """Screen area (m^2) where flesh can pass: the screen less the inlet opening's strip."""
     rs = dims.screen_radius
+    if not dims.inlet_opening:
+        return 2.0 * math.pi * rs * dims.length
     strip = 2.0 * rs * math.asin(0.5 * dims.inlet_width / rs)  # arc length of the opening
     return (2.0 * math.pi * rs - strip) * dims.inlet_length + 2.0 * math.pi * rs * (dims.length - dims.inlet_length)
 
 
-def feed_region(dims: Dimensions, margin: float = 2e-3):
-    """The factory's insertion box: the upper part of the inlet chute."""
+def feed_region(dims: Dimensions, feed_radius: float, margin: float = 2e-3):
+    """``(box, about_axis)``, the factory's insertion cells: the upper part of the inlet chute
+    (``about_axis`` None), or, with a closed screen (no ``inlet_opening``), the annulus from the
+    shaft to ``feed_radius`` over the inlet length (the insertion waits while a blade or a body
+    is in a cell, ``factory.insert``)."""
     rs = dims.screen_radius
+    if not dims.inlet_opening:
+        lo = (margin, -feed_radius, -feed_radius)
+        hi = (dims.inlet_length - margin, feed_radius, feed_radius)
+        return (lo, hi), (dims.shaft_radius + margin, feed_radius)
     lo = (margin, -0.5 * dims.inlet_width + margin, rs + 0.02)
     hi = (dims.inlet_length - margin, 0.5 * dims.inlet_width - margin, rs + dims.chute_height - margin)
-    return lo, hi
+    return (lo, hi), None
 
 
 def device_params(design: Design, dims: Dimensions, materials: MaterialTable, walls: tuple,
@@ -537,7 +563,9 @@ def build_separator(config: SeparatorConfig = SLICE, speed=110.0, gap=3.0, angle
     walls = device_walls(design, dims, mats, pad_material=config.pad_material, dtype=dtype)
     mass = config.feed_mass if feed_mass is None else float(feed_mass)
     rate = mass / config.feed_time
-    mix = factory_mod.mixture(mats, mass, config.seed_fraction, feed_region(dims), rate=rate, plan=plan,
+    region, about_axis = feed_region(dims, config.feed_radius)
+    mix = factory_mod.mixture(mats, mass, config.seed_fraction, region, rate=rate, plan=plan, about_axis=about_axis,
+                              free_cells=config.free_cells, candidates=config.feed_candidates,
                               velocity=(0.0, 0.0, -config.feed_speed), flesh_options=flesh_options, dtype=dtype)
     return build_from_mixture(config, design, mix, mats, walls, dtype, plan=plan)
 
