@@ -41,6 +41,8 @@ def main(argv=None) -> int:
                     help="flesh bond shear strength tau_c (Pa); default: equal to sigma_c")
     ap.add_argument("--g1-basis", choices=("product", "outlet"), default=None,
                     help="which G1 is reported as G1 (both are always in the JSON); default: the config's")
+    ap.add_argument("--pulp-cohesion", type=float, default=None,
+                    help="broken flesh becomes pulp with this x Table 3's flesh JKR surface energy (default: the config's)")
     ap.add_argument("--cohesion-scale", type=float, default=None,
                     help="x Table 3's JKR surface energy of flesh-flesh and seed-flesh (default: as printed)")
     ap.add_argument("--float64", action="store_true")
@@ -66,7 +68,7 @@ def main(argv=None) -> int:
             cfg = dataclasses.replace(cfg, feed_mass=a.feed_mass)
         case = Case(speed=a.speed, gap=a.gap, angle=a.angle, plan=a.plan, flesh_strength=a.flesh_strength,
                     flesh_shear_strength=a.flesh_shear_strength, time=a.time, config=a.config,
-                    cohesion_scale=a.cohesion_scale)
+                    cohesion_scale=a.cohesion_scale, pulp_cohesion=a.pulp_cohesion)
         doc = run_case(case, cfg, out=a.out, snapshot_every=a.snapshot_every, segment=a.segment,
                        progress=not a.no_progress, dtype=jnp.float64 if a.float64 else jnp.float32)
     except ConfigError as e:

@@ -164,6 +164,36 @@ def paper_materials(dtype=jnp.float32, steel_rolling_friction: float = STEEL_ROL
     return make_material_table(mats, pairs, dtype=dtype)
 
 
+def with_pulp(mats: MaterialTable, cohesion: float, name: str = "pulp", like: str = "flesh") -> MaterialTable:
+    """``mats`` with one more material, ``name``: crushed ``like`` (a flesh sphere whose bonds
+    have all broken, ``device.separator``). Elastic and density values, restitution, friction
+    and rolling friction are those of ``like`` against every partner (itself included); the JKR
+    surface energy of every pair it is in is ``cohesion`` x that of ``like`` with the same
+    partner. Table 3's surface energies were calibrated on heaps of intact flesh cubes; what the
+    pulp of broken flesh, wet with its own juice, keeps of them no measurement in the paper
+    gives: the factor is a parameter to calibrate. ConfigError for a negative or non-finite
+    factor or a name already in the table."""
+    cohesion = float(cohesion)
+    if not (cohesion >= 0 and math.isfinite(cohesion)):
+        raise ConfigError(f"cohesion: must be finite and >= 0 (x the surface energies of {like!r}), got {cohesion}")
+    if name in mats.names:
+        raise ConfigError(f"name: material {name!r} is already in the table {list(mats.names)}")
+    k = mats.index(like)
+
+    idx = jnp.asarray(list(range(mats.count)) + [k])  # the new material is a copy of ``like``
+    per = lambda a: a[idx]
+    pair = lambda a: a[idx][:, idx]
+    m = mats.count
+    gamma = pair(mats.surface_energy)
+    gamma = gamma.at[m, :].multiply(cohesion).at[:, m].multiply(cohesion)
+    gamma = gamma.at[m, m].set(cohesion * mats.surface_energy[k, k])  # once, not cohesion^2
+    import dataclasses
+    return dataclasses.replace(mats, youngs=per(mats.youngs), poisson=per(mats.poisson), density=per(mats.density),
+                               shear=per(mats.shear), restitution=pair(mats.restitution),
+                               friction=pair(mats.friction), rolling_friction=pair(mats.rolling_friction),
+                               surface_energy=gamma, names=mats.names + (name,))
+
+
 def effective_youngs(E_i, nu_i, E_j, nu_j):
     """E* with 1/E* = (1-nu_i^2)/E_i + (1-nu_j^2)/E_j (E = inf is rigid)."""
     return 1.0 / ((1.0 - nu_i ** 2) / E_i + (1.0 - nu_j ** 2) / E_j)

@@ -125,10 +125,14 @@ def test_closed_slice_has_a_whole_screen_and_feeds_inside_the_drum():
 
 
 def test_closed_slice_bodies_start_clear_of_the_blades():
-    sep = sep_mod.build_separator(CLOSED, 110.0, 3.0, 5.0, plan=0, dtype=F64)
-    ip = sep.mixture.insert
-    walls = sep.system.walls
-    d = np.array([[float(w.distance(c, 0.0)) for w in walls] for c in np.asarray(ip.cells)]).min(1)
+    dims = CLOSED.dims
+    region, about = sep_mod.feed_region(dims, CLOSED.feed_radius)
+    mix = factory.mixture(MATS, CLOSED.feed_mass, CLOSED.seed_fraction, region, rate=CLOSED.feed_rate, plan=0,
+                          about_axis=about, free_cells=True, dtype=F64)
+    ip = mix.insert
+    walls = device_walls(make_design(110.0, 3.0, 5.0, dims, F64), dims, MATS, dtype=F64)
+    dist = jax.vmap(lambda c: jnp.min(jnp.stack([w.distance(c, 0.0) for w in walls])))
+    d = np.asarray(dist(ip.cells))
     assert (d >= float(ip.cell_clearance)).sum() >= 0.5 * len(d)  # the blades block a minority at t = 0
     assert len(d) >= 100
 

@@ -33,15 +33,43 @@ BAD = [
     (["--speed", "-10"], "speed"),
     (["--gap", "200"], "gap"),
     (["--angle", "60"], "angle"),
+    (["--cohesion-scale", "-1"], "cohesion_scale"),
+    (["--pulp-cohesion", "-1"], "pulp_cohesion"),
 ]
 
 
-@pytest.mark.parametrize("args,field", BAD, ids=[b[1] + " " + b[0][1] for b in BAD])
-def test_bad_option_is_refused_naming_it(args, field):
-    r = _cli(args)
-    assert r.returncode == 2, r.stderr[-500:]
-    assert field in r.stderr and "error" in r.stderr
-    assert r.stdout == ""  # nothing ran, nothing printed
+# One interpreter runs the CLI's main() on every bad option (each call's stdout and stderr captured
+# apart): one JAX import instead of one per option.
+_MANY = """
+import contextlib, io, json, sys
+from experiments.separator import main
+out = []
+for args in json.loads(sys.argv[1]):
+    o, e = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(o), contextlib.redirect_stderr(e):
+        try:
+            rc = main(args + ["--no-progress"])
+        except SystemExit as x:
+            rc = x.code
+    out.append({"rc": rc, "stdout": o.getvalue(), "stderr": e.getvalue()})
+sys.__stdout__.write(json.dumps(out))
+"""
+
+
+@pytest.fixture(scope="module")
+def refused():
+    r = subprocess.run([sys.executable, "-c", _MANY, json.dumps([b[0] for b in BAD])], cwd=ROOT,
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    return json.loads(r.stdout)
+
+
+@pytest.mark.parametrize("k", range(len(BAD)), ids=[b[1] + " " + b[0][1] for b in BAD])
+def test_bad_option_is_refused_naming_it(refused, k):
+    field, r = BAD[k][1], refused[k]
+    assert r["rc"] == 2, r["stderr"][-500:]
+    assert field in r["stderr"] and "error" in r["stderr"]
+    assert r["stdout"] == ""  # nothing ran, nothing printed
 
 
 @pytest.mark.parametrize("args", [["--config", "huge"], ["--g1-basis", "juice"]])

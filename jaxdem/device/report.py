@@ -93,6 +93,33 @@ def provisional_strength(records) -> float | None:
     return min(by, key=lambda s: abs(np.mean(by[s]) - TARGET_G1))
 
 
+def _variant(r):
+    d = r["design"]
+    return (r.get("config"), d.get("cohesion_scale"), d.get("pulp_cohesion"), _strength(r))
+
+
+def variants(records) -> list[dict]:
+    """The centre's model variants: every (config, cohesion scale, pulp cohesion, strength) run
+    at 110/3/5 over 1 s, with its plans' G1 (mean, sd), G2, the flesh fraction sieved and the
+    feed's largest lag behind its plan (records that carry it)."""
+    groups = {}
+    for r in records:
+        if _design(r) == CENTRE and r["design"].get("time_s") == 1.0:
+            groups.setdefault(_variant(r), []).append(r)
+    out = []
+    for key in sorted(groups, key=lambda k: tuple("" if v is None else str(v) for v in k)):
+        rs = groups[key]
+        cfg, jkr, pulp, strength = key
+        lag = [r["feed"]["max_lag_fraction"] for r in rs if r.get("feed")]
+        out.append({"config": cfg, "cohesion_scale": jkr, "pulp_cohesion": pulp, "strength_Pa": strength,
+                    "plans": sorted(r["design"]["plan"] for r in rs),
+                    "G1_product": _stats([r.get("G1_product") for r in rs])[:2],
+                    "G2_product": _stats([r.get("G2_product") for r in rs])[:2],
+                    "juice_flesh_fraction": _stats([r["juice_kg"]["flesh"] / r["fed_kg"]["flesh"] for r in rs])[0],
+                    "feed_max_lag": max(lag) if lag else None})
+    return out
+
+
 def sections(records) -> dict:
     """The report's tables as data (what the prose and the figures are made of)."""
     centre = [r for r in records if _design(r) == CENTRE and _baseline(r)]
@@ -140,6 +167,7 @@ def sections(records) -> dict:
                                    "G1_product": r.get("G1_product"), "G2_product": r.get("G2_product"),
                                    "baseline_G1_product": ref.get("G1_product") if ref else None,
                                    "baseline_G2_product": ref.get("G2_product") if ref else None})
+    out["variants"] = variants(records)
     out["holes"] = []
     axial = [r for r in records if r.get("config") == "slice-axial" and _design(r) == CENTRE
              and r["design"].get("cohesion_scale") is None]
@@ -222,6 +250,25 @@ def markdown(records, figures: dict | None = None) -> str:
         for x in sec["sensitivity"]:
             lines.append(f"| {x['cohesion_scale']:g} | {x['strength_Pa']:.3g} | {x['plan']} | {_fmt(x['G1_product'])} | "
                          f"{_fmt(x['G2_product'])} | {_fmt(x['baseline_G1_product'])} | {_fmt(x['baseline_G2_product'])} |")
+    if sec.get("variants"):
+        lines += ["", "## Model variants at the centre (110 r/min, 3 mm, 5 deg, 1 s)", "",
+                  "`slice`: the inlet opening (120 mm wide) and its chute over the whole slice; `slice-closed`: the "
+                  "screen closed all round and the feed inside the drum (a slice downstream of the inlet); "
+                  "`cohesion`: Table 3's flesh-flesh and seed-flesh JKR surface energy x this factor for all "
+                  "flesh; `pulp`: a flesh sphere whose bonds have all broken becomes pulp with this x Table 3's "
+                  "surface energies (intact flesh keeps them).", "",
+                  "| config | cohesion | pulp | sigma_c (Pa) | plans | G1 product % | G2 % | flesh sieved | "
+                  "feed: largest lag behind plan |", "|---|---|---|---|---|---|---|---|---|"]
+        for v in sec["variants"]:
+            g1, g2 = v["G1_product"], v["G2_product"]
+            sd = "" if g1[1] is None else " ± " + _fmt(g1[1])
+            lag = v["feed_max_lag"]
+            jkr = "Table 3" if v["cohesion_scale"] is None else f"x {v['cohesion_scale']:g}"
+            pulp = "none" if v["pulp_cohesion"] is None else f"x {v['pulp_cohesion']:g}"
+            lines.append(f"| {v['config']} | {jkr} | {pulp} | "
+                         f"{v['strength_Pa']:.3g} | {len(v['plans'])} | {_fmt(g1[0])}{sd} | {_fmt(g2[0])} | "
+                         f"{_fmt(100 * v['juice_flesh_fraction'], 1)} % | "
+                         f"{'n/a' if lag is None else _fmt(100 * lag, 1) + ' %'} |")
     if sec.get("holes"):
         h = sec["holes"]
         lines += ["", "## Hole rows along the axis (`slice-axial`) against rows round the circumference (`slice`)", "",

@@ -38,13 +38,15 @@ class Case:
     time: float | None = None  # s of machine time (None: the config's)
     config: str = "slice"
     cohesion_scale: float | None = None  # x the JKR surface energy of flesh-flesh and seed-flesh (None: Table 3)
+    pulp_cohesion: float | None = None  # broken flesh's JKR x Table 3's (None: the config's)
 
     @property
     def name(self) -> str:
         s = "" if self.flesh_strength is None else f"_s{self.flesh_strength:g}"
         t = "" if self.time is None else f"_t{self.time:g}"
         j = "" if self.cohesion_scale is None else f"_jkr{self.cohesion_scale:g}"
-        return f"{self.config}_A{self.speed:g}_B{self.gap:g}_C{self.angle:g}_p{self.plan}{s}{t}{j}"
+        u = "" if self.pulp_cohesion is None else f"_pulp{self.pulp_cohesion:g}"
+        return f"{self.config}_A{self.speed:g}_B{self.gap:g}_C{self.angle:g}_p{self.plan}{s}{t}{j}{u}"
 
 
 def _bond_count(system) -> int:
@@ -105,6 +107,8 @@ def run_case(case: Case, config: SeparatorConfig | None = None, out: str | Path 
     exact counts, the sampled time series, performance). With ``out`` (.h5) also writes the
     snapshots and the ParaView XDMF next to it. ConfigError names a bad field."""
     cfg = config or CONFIGS[case.config]
+    if case.pulp_cohesion is not None:
+        cfg = dataclasses.replace(cfg, pulp_cohesion=float(case.pulp_cohesion))
     dio.check_run_options(time=case.time, snapshot_every=snapshot_every, flesh_strength=case.flesh_strength,
                           flesh_shear_strength=case.flesh_shear_strength, segment=segment, plan=case.plan)
     t_build = _time.perf_counter()
@@ -157,7 +161,7 @@ def run_case(case: Case, config: SeparatorConfig | None = None, out: str | Path 
     design = {"speed_rpm": case.speed, "gap_mm": case.gap, "angle_deg": case.angle, "plan": case.plan,
               "time_s": t_run, "flesh_strength_Pa": case.flesh_strength,
               "flesh_shear_strength_Pa": case.flesh_shear_strength, "g1_basis": cfg.g1_basis,
-              "cohesion_scale": case.cohesion_scale}
+              "cohesion_scale": case.cohesion_scale, "pulp_cohesion": cfg.pulp_cohesion}
     k = max(1, len(series["time"]) // SERIES_SAMPLES)
     doc = {"name": case.name, "design": design, "config": cfg.name, **res,
            "bonds_total": _bond_count(sep.system),

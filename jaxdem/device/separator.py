@@ -79,7 +79,7 @@ from . import fragments as fragments_mod
 from .damage import hertz_force
 from ..engine import State, System
 from ..errors import ConfigError, SimulationError
-from ..materials import MaterialTable, effective_youngs, paper_materials
+from ..materials import MaterialTable, effective_youngs, paper_materials, with_pulp
 from ..neighbours import search_positions
 from ..pytree import pytree_dataclass, replace, static_field
 from .geometry import Design, Dimensions, device_walls, in_chute, make_design, with_design
@@ -121,6 +121,7 @@ class SeparatorConfig:
     pad_material: str | None = None  # None: pads are steel, as the paper models every part
     g1_basis: str = "outlet"  # which G1 the run reports as G1 (G1_BASES); both are always computed
     scratch_scale: float = damage_mod.DEFAULT_SCALE  # N, Weibull scale F0 of the scratch rule (to calibrate)
+    pulp_cohesion: float | None = None  # broken flesh becomes pulp with this x Table 3's JKR (None: no pulp)
 
     def validate(self):
         self.dims.validate()
@@ -143,6 +144,9 @@ class SeparatorConfig:
         if not (lo < self.feed_radius < self.dims.screen_radius):
             raise ConfigError(f"config.feed_radius: must lie between the shaft + 10 mm and the screen "
                               f"({lo:.3f} .. {self.dims.screen_radius:.3f} m), got {self.feed_radius}")
+        if self.pulp_cohesion is not None and not (self.pulp_cohesion >= 0 and math.isfinite(self.pulp_cohesion)):
+            raise ConfigError(f"config.pulp_cohesion: must be finite and >= 0 (x Table 3's flesh JKR) or None, "
+                              f"got {self.pulp_cohesion}")
         if self.g1_basis not in G1_BASES:
             raise ConfigError(f"config.g1_basis: must be one of {G1_BASES}, got {self.g1_basis!r}")
         return self
@@ -215,6 +219,7 @@ class DeviceParams:
     dims: Dimensions = static_field()
     seed_material: int = static_field(default=0)
     flesh_material: int = static_field(default=1)
+    pulp_material: int = static_field(default=-1)  # broken flesh's material (-1: flesh stays flesh)
     screen_wall: int = static_field(default=0)
     scraper_walls: tuple = static_field(default=())
     steel_walls: tuple = static_field(default=())
@@ -327,6 +332,23 @@ def groups(system: System, state: State, p):
     return jnp.where(member, n + jnp.where(member, cp.body, 0), labels).astype(jnp.int32)
 
 
+def is_flesh(dp: DeviceParams, material) -> jnp.ndarray:
+    """Flesh, intact or crushed to pulp (``pulp_stage``)."""
+    return (material == dp.flesh_material) | (material == dp.pulp_material)
+
+
+def pulp_stage(dp: DeviceParams, p, group) -> jnp.ndarray:
+    """(N,) int32 materials after crushing: a flesh sphere alone in its fragment (every bond
+    broken, not a clump member) becomes pulp (``materials.with_pulp``) and stays pulp. Without
+    a pulp material (-1) the materials are returned unchanged."""
+    if dp.pulp_material < 0:
+        return p.material
+    n = p.capacity
+    size = jax.ops.segment_sum(p.active.astype(jnp.int32), group, 2 * n + 1)[group]
+    alone = p.active & (p.material == dp.flesh_material) & (group < n) & (size == 1)
+    return jnp.where(alone, dp.pulp_material, p.material).astype(p.material.dtype)
+
+
 def sieve_stage(dp: DeviceParams, p, group):
     """Item 3: (N,) spheres whose flesh fragment passes the screen this step (``fragments``): every
     member is active free flesh (no clump) in the perforated zone, and the fragment fits a hole."""
@@ -334,7 +356,7 @@ def sieve_stage(dp: DeviceParams, p, group):
     x = p.pos[:, 0]
     zone = ~in_chute(p.pos, dims) if dims.periodic else (x >= 0.0) & (x <= dims.length) & ~in_chute(p.pos, dims)
     n = p.capacity
-    candidate = p.active & (p.material == dp.flesh_material) & (group < n) & zone
+    candidate = p.active & is_flesh(dp, p.material) & (group < n) & zone
     labels = jnp.where(group < n, group, jnp.arange(n, dtype=group.dtype))
     return fragments_mod.fragment_passes(p.pos, p.radius, labels, candidate, dims.hole_offset, dp.hole_radius,
                                          dp.screen_radius, dp.sieve_tolerance)
@@ -380,7 +402,8 @@ def _after(dp: DeviceParams, ds: DeviceState, p, ctx):
     out_m = ds.out_m + _per_kind(out, kind, m)
     active = p.active & ~leave
     stop = leave[:, None]
-    p = replace(p, active=active, vel=jnp.where(stop, 0.0, p.vel), angvel=jnp.where(stop, 0.0, p.angvel))
+    p = replace(p, active=active, vel=jnp.where(stop, 0.0, p.vel), angvel=jnp.where(stop, 0.0, p.angvel),
+                material=pulp_stage(dp, p, group))
     # 5. balance (exact in counts)
     inside_n = _per_kind(active, kind, 1).astype(jnp.int32)
     inside_m = _per_kind(active, kind, m)
@@ -518,6 +541,7 @@ def device_params(design: Design, dims: Dimensions, materials: MaterialTable, wa
                         hole_radius=f(0.5 * dims.hole_diameter), sieve_tolerance=f(config.sieve_tolerance),
                         lost_margin=f(config.lost_margin), steel_estar=f(est), dims=dims,
                         seed_material=materials.index("seed"), flesh_material=materials.index("flesh"),
+                        pulp_material=materials.index("pulp") if "pulp" in materials.names else -1,
                         screen_wall=names.index("screen"),
                         scraper_walls=tuple(k for k, nm in enumerate(names) if nm in ("scrapers", "pads")),
                         steel_walls=tuple(k for k, w in enumerate(walls) if w.material == steel), n_walls=len(walls))
@@ -560,6 +584,8 @@ def build_separator(config: SeparatorConfig = SLICE, speed=110.0, gap=3.0, angle
     dims = config.dims
     design = make_design(speed, gap, angle, dims, dtype)
     mats = materials if materials is not None else paper_materials(dtype=dtype)
+    if config.pulp_cohesion is not None:
+        mats = with_pulp(mats, config.pulp_cohesion)
     walls = device_walls(design, dims, mats, pad_material=config.pad_material, dtype=dtype)
     mass = config.feed_mass if feed_mass is None else float(feed_mass)
     rate = mass / config.feed_time

@@ -146,7 +146,7 @@ from ..errors import ConfigError, SimulationError
 from ..pytree import pytree_dataclass, replace
 from . import damage as damage_mod
 from .geometry import Design, in_chute
-from .separator import SLICE, Separator, SeparatorConfig, device_params_of, device_state, run as run_device, set_design
+from .separator import SLICE, Separator, is_flesh, SeparatorConfig, device_params_of, device_state, run as run_device, set_design
 
 __all__ = ["Protocol", "WindowConfig", "Snapshots", "DeviceWindow", "design_from_coded", "survival",
            "surrogate_responses", "window_rates", "free_factor", "screen_band", "sliding_speed", "seed_hazard",
@@ -369,7 +369,7 @@ def _candidates(system: System, state: State):
     n = p.capacity
     cp = mixture_mod.clumps_params(system)
     member = (cp.body < cp.count) if (cp is not None and cp.count > 0) else jnp.zeros((n,), bool)
-    flesh = p.active & (p.material == dp.flesh_material) & ~member
+    flesh = p.active & is_flesh(dp, p.material) & ~member
     return flesh & (p.radius < dp.hole_radius) & ~in_chute(p.pos, dp.dims), flesh
 
 

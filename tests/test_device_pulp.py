@@ -1,0 +1,70 @@
+"""Crushed flesh as pulp: the material table entry (a copy of flesh with its JKR surface
+energies scaled) and the device stage that turns a flesh sphere whose bonds have all broken into
+pulp, once, while bonded fragments, seeds and clump members stay what they are."""
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import dataclasses  # noqa: E402
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+import jaxdem  # noqa: E402
+from jaxdem.bonds import make_bonds  # noqa: E402
+from jaxdem.device.separator import REDUCED, SLICE_CLOSED, build_custom, device_params_of, is_flesh  # noqa: E402
+from jaxdem.errors import ConfigError  # noqa: E402
+from jaxdem.materials import paper_materials, with_pulp  # noqa: E402
+
+F64 = jnp.float64
+
+
+@pytest.mark.parametrize("k", [0.0, 0.1, 1.0])
+def test_pulp_is_flesh_with_scaled_surface_energies(k):
+    m = paper_materials(dtype=F64)
+    q = with_pulp(m, k)
+    f, s, st, pu = (q.index(n) for n in ("flesh", "seed", "steel", "pulp"))
+    assert q.names == m.names + ("pulp",) and q.count == m.count + 1
+    for name in ("youngs", "poisson", "density", "shear"):
+        assert float(getattr(q, name)[pu]) == float(getattr(m, name)[f])
+    for name in ("restitution", "friction", "rolling_friction"):
+        a = np.asarray(getattr(q, name))
+        np.testing.assert_array_equal(a[pu, :m.count], np.asarray(getattr(m, name))[f])
+        assert a[pu, pu] == a[f, f] and np.array_equal(a, a.T)
+    g, g0 = np.asarray(q.surface_energy), np.asarray(m.surface_energy)
+    assert g[pu, pu] == k * g0[f, f] and g[pu, f] == k * g0[f, f] and g[pu, s] == k * g0[f, s]
+    assert g[pu, st] == 0.0 and np.array_equal(g, g.T)
+    np.testing.assert_array_equal(g[:m.count, :m.count], g0)  # the other pairs untouched
+
+
+def test_with_pulp_rejects_bad_input():
+    m = paper_materials(dtype=F64)
+    with pytest.raises(ConfigError, match="^cohesion: "):
+        with_pulp(m, -0.1)
+    with pytest.raises(ConfigError, match="^name: "):
+        with_pulp(with_pulp(m, 0.5), 0.5)
+    with pytest.raises(ConfigError, match="config.pulp_cohesion"):
+        dataclasses.replace(SLICE_CLOSED, pulp_cohesion=float("nan")).validate()
+
+
+def test_a_flesh_sphere_alone_becomes_pulp_and_bonded_or_seed_spheres_do_not():
+    mats = with_pulp(paper_materials(dtype=F64), 0.0)
+    fl, sd, pu = mats.index("flesh"), mats.index("seed"), mats.index("pulp")
+    # mid-drum, well apart: a bonded flesh pair (0, 1), a lone flesh sphere (2), a lone seed sphere (3)
+    pos = np.array([[0.04, 0.0, 0.0], [0.04, 0.0, 0.0039], [0.04, 0.05, 0.0], [0.04, -0.05, 0.0]])
+    parts = jaxdem.make_particles(pos, np.full(4, 2e-3), np.array([fl, fl, fl, sd]), mats, dtype=F64)
+    bonds = make_bonds(np.array([0]), np.array([1]), np.array([1e-3]), np.array([1e6]), np.array([1e6]),
+                       np.array([5e3]), np.array([5e3]), 4, dtype=F64)
+    sep = build_custom(dataclasses.replace(REDUCED, name="pulp-test"), parts, mats, bonds=bonds, dt=2e-5)
+    dp = device_params_of(sep.system)
+    assert dp.pulp_material == pu
+    mat = np.asarray(sep.state.particles.material)
+    np.testing.assert_array_equal(mat, [fl, fl, pu, sd])
+    assert np.array_equal(np.asarray(is_flesh(dp, sep.state.particles.material)), [True, True, True, False])
+    # without a pulp material nothing changes
+    plain = paper_materials(dtype=F64)
+    parts0 = jaxdem.make_particles(pos, np.full(4, 2e-3), np.array([fl, fl, fl, sd]), plain, dtype=F64)
+    sep0 = build_custom(dataclasses.replace(REDUCED, name="pulp-test"), parts0, plain, bonds=bonds, dt=2e-5)
+    assert device_params_of(sep0.system).pulp_material == -1
+    np.testing.assert_array_equal(np.asarray(sep0.state.particles.material), [fl, fl, fl, sd])
