@@ -40,7 +40,7 @@ def main(argv=None) -> int:
     ap.add_argument("--strengths", "--strength", default="2e5", help="flesh bond strength(s) sigma_c = tau_c, Pa")
     ap.add_argument("--plans", default="0", help="mixture plans, comma separated")
     ap.add_argument("--time", type=float, default=None, help="machine time (s); default: the config's (1 s)")
-    ap.add_argument("--config", default="slice")
+    ap.add_argument("--config", default="slice-closed")
     ap.add_argument("--only", default="0/1", help="K/M: run every M-th case from K")
     ap.add_argument("--out", default="experiments/results/device/runs")
     a = ap.parse_args(argv)

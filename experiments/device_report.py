@@ -1,21 +1,28 @@
-"""Write the device report (report.md, figures, report_data.json) from the committed run records.
+"""Write the device report (report.md, figures, report_data.json) from the committed run records,
+and the README's generated table of the centre's model variants.
 
-    python -m experiments.device_report [--runs experiments/results/device/runs] [--out experiments/results/device]
+    python -m experiments.device_report [--runs experiments/results/device/runs] [--out experiments/results/device] [--readme README.md]
 """
 from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
-from jaxdem.device.report import write
+from jaxdem.device.report import load, render_readme, write
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--runs", default="experiments/results/device/runs")
     ap.add_argument("--out", default="experiments/results/device")
+    ap.add_argument("--readme", default="README.md", help="README to update ('' to leave it)")
     a = ap.parse_args(argv)
     print(write(a.runs, a.out))
+    if a.readme:
+        path = Path(a.readme)
+        path.write_text(render_readme(path.read_text(), load(a.runs)))
+        print(path)
     return 0
 
 

@@ -1,11 +1,12 @@
 """Run the seed–flesh separation device.
 
-    python -m experiments.separator --speed 110 --gap 3 --angle 5 [--config slice|reduced|full] \
+    python -m experiments.separator --speed 110 --gap 3 --angle 5 [--config slice-closed|slice|reduced|full] \
         [--time 1.0] [--out run.h5] [--json] [--plan 0] [--snapshot-every 0.01] [--float64] \
-        [--flesh-strength PA] [--flesh-shear-strength PA] [--g1-basis product|outlet]
+        [--flesh-strength PA] [--flesh-shear-strength PA] [--g1-basis product|outlet] [--pulp-cohesion K]
 
-The default is the production model (``slice``: a periodic axial slice of the machine under the
-paper's protocol, 1 s); ``--time`` shortens it.
+The default is the production model (``slice-closed``: a periodic axial slice of the machine,
+its screen closed all round and the mixture fed inside the drum, under the paper's protocol,
+1 s); ``--time`` shortens it.
 
 Writes ``run.h5`` (snapshots of the active spheres, per-step time series, outcomes, the config)
 and ``run.xdmf`` next to it (ParaView: open the .xdmf, Xdmf3 reader, glyph spheres by radius).
@@ -24,8 +25,10 @@ import jax
 def main(argv=None) -> int:
     from jaxdem.device.separator import CONFIGS
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--config", choices=tuple(CONFIGS), default="slice",
-                    help="slice: the production model (periodic axial slice); reduced: 80 mm drum; full: 1150 mm; drum3: the slice's non-periodic check")
+    ap.add_argument("--config", choices=tuple(CONFIGS), default="slice-closed",
+                    help="slice-closed: the production model (periodic axial slice, screen closed all round, fed inside the drum); "
+                         "slice: the same with the inlet opening and chute over the slice; reduced: 80 mm drum; "
+                         "full: 1150 mm; drum3: the slice's non-periodic check")
     ap.add_argument("--speed", type=float, default=110.0, help="A, roller speed (r/min)")
     ap.add_argument("--gap", type=float, default=3.0, help="B, scraper-screen gap (mm)")
     ap.add_argument("--angle", type=float, default=5.0, help="C, scraper inclination (deg)")
@@ -43,6 +46,9 @@ def main(argv=None) -> int:
                     help="which G1 is reported as G1 (both are always in the JSON); default: the config's")
     ap.add_argument("--pulp-cohesion", type=float, default=None,
                     help="broken flesh becomes pulp with this x Table 3's flesh JKR surface energy (default: the config's)")
+    ap.add_argument("--pulp-drain", type=float, default=None,
+                    help="m: pulp (with --pulp-cohesion) sieves when within this of the screen over a hole, "
+                         "its juice draining through the layer on the screen (default: the config's sieve tolerance)")
     ap.add_argument("--cohesion-scale", type=float, default=None,
                     help="x Table 3's JKR surface energy of flesh-flesh and seed-flesh (default: as printed)")
     ap.add_argument("--float64", action="store_true")
@@ -68,7 +74,7 @@ def main(argv=None) -> int:
             cfg = dataclasses.replace(cfg, feed_mass=a.feed_mass)
         case = Case(speed=a.speed, gap=a.gap, angle=a.angle, plan=a.plan, flesh_strength=a.flesh_strength,
                     flesh_shear_strength=a.flesh_shear_strength, time=a.time, config=a.config,
-                    cohesion_scale=a.cohesion_scale, pulp_cohesion=a.pulp_cohesion)
+                    cohesion_scale=a.cohesion_scale, pulp_cohesion=a.pulp_cohesion, pulp_drain=a.pulp_drain)
         doc = run_case(case, cfg, out=a.out, snapshot_every=a.snapshot_every, segment=a.segment,
                        progress=not a.no_progress, dtype=jnp.float64 if a.float64 else jnp.float32)
     except ConfigError as e:

@@ -13,7 +13,7 @@ import pytest  # noqa: E402
 
 import jaxdem  # noqa: E402
 from jaxdem.bonds import make_bonds  # noqa: E402
-from jaxdem.device.separator import REDUCED, SLICE_CLOSED, build_custom, device_params_of, is_flesh  # noqa: E402
+from jaxdem.device.separator import REDUCED, SLICE_CLOSED, build_custom, device_params_of, is_flesh, pulp_stage  # noqa: E402
 from jaxdem.errors import ConfigError  # noqa: E402
 from jaxdem.materials import paper_materials, with_pulp  # noqa: E402
 
@@ -62,9 +62,39 @@ def test_a_flesh_sphere_alone_becomes_pulp_and_bonded_or_seed_spheres_do_not():
     mat = np.asarray(sep.state.particles.material)
     np.testing.assert_array_equal(mat, [fl, fl, pu, sd])
     assert np.array_equal(np.asarray(is_flesh(dp, sep.state.particles.material)), [True, True, True, False])
-    # without a pulp material nothing changes
-    plain = paper_materials(dtype=F64)
-    parts0 = jaxdem.make_particles(pos, np.full(4, 2e-3), np.array([fl, fl, fl, sd]), plain, dtype=F64)
-    sep0 = build_custom(dataclasses.replace(REDUCED, name="pulp-test"), parts0, plain, bonds=bonds, dt=2e-5)
-    assert device_params_of(sep0.system).pulp_material == -1
-    np.testing.assert_array_equal(np.asarray(sep0.state.particles.material), [fl, fl, fl, sd])
+    # without a pulp material the stage leaves every material as it was
+    plain = dataclasses.replace(dp, pulp_material=-1)
+    group = jnp.array([0, 0, 2, 3], jnp.int32)
+    np.testing.assert_array_equal(np.asarray(pulp_stage(plain, parts, group)), [fl, fl, fl, sd])
+    np.testing.assert_array_equal(np.asarray(pulp_stage(dp, parts, group)), [fl, fl, pu, sd])
+
+
+def test_pulp_drains_through_the_layer_on_the_screen_flesh_does_not():
+    """A sphere 2 mm off the screen, its centre over a hole: pulp with a 3.56 mm drain depth
+    passes, intact flesh there does not, and without a drain depth neither does."""
+    import math
+
+    from jaxdem.device.separator import sieve_stage
+    from jaxdem.pytree import replace
+
+    mats = with_pulp(paper_materials(dtype=F64), 1.0)
+    fl, pu = mats.index("flesh"), mats.index("pulp")
+    dims = REDUCED.dims
+    rs, r, inset = dims.screen_radius, 2e-3, 2e-3
+    x, theta = 0.5 * dims.row_pitch, 0.0  # row 0's hole at arc length 0
+    at = [x, (rs - r - inset) * math.cos(theta), (rs - r - inset) * math.sin(theta)]
+    far = [0.5 * dims.row_pitch, 0.0, -(rs - r - 5e-3)]  # 5 mm off, at the bottom
+    pos = np.array([at, at, far])
+    parts = jaxdem.make_particles(pos, np.full(3, r), np.array([pu, fl, pu]), mats, dtype=F64)
+    cfg = dataclasses.replace(REDUCED, name="drain-test", pulp_cohesion=1.0, pulp_drain=3.56e-3)
+    from jaxdem.device.separator import device_params
+    from jaxdem.device.geometry import device_walls, make_design
+    design = make_design(110.0, 3.0, 5.0, dims, F64)
+    dp = device_params(design, dims, mats, device_walls(design, dims, mats, dtype=F64), cfg, F64)
+    assert dp.pulp_material == pu and float(dp.pulp_drain) == 3.56e-3
+    group = jnp.arange(3, dtype=jnp.int32)
+    np.testing.assert_array_equal(np.asarray(sieve_stage(dp, parts, group)), [True, False, False])
+    none = replace(dp, pulp_drain=None)
+    np.testing.assert_array_equal(np.asarray(sieve_stage(none, parts, group)), [False, False, False])
+    with pytest.raises(ConfigError, match="config.pulp_drain"):
+        dataclasses.replace(SLICE_CLOSED, pulp_drain=3.56e-3).validate()  # needs pulp_cohesion

@@ -9,7 +9,7 @@ from jaxdem.device import report
 
 
 def _rec(a, b, c, plan, s, g1, g2=3.0, v=0.01):
-    return {"name": f"r{a}{b}{c}{plan}{s}", "config": "slice",
+    return {"name": f"r{a}{b}{c}{plan}{s}", "config": "slice-closed",
             "design": {"speed_rpm": a, "gap_mm": b, "angle_deg": c, "plan": plan, "flesh_strength_Pa": s},
             "G1_product": g1, "G1_outlet": None, "G2_product": g2, "G2_product_smooth": g2, "axial_speed_m_s": v,
             "juice_kg": {"flesh": 0.1}, "fed_kg": {"flesh": 0.2}, "bonds_total": 100,
@@ -61,3 +61,22 @@ def test_hole_pattern_comparison_is_paired_by_plan_and_judged_against_the_scatte
     assert "within twice the scatter" in report.markdown(RECS + [ax])  # 0.5 against sd 1.0
     far = dict(ax, G1_product=40.0)
     assert "beyond twice the scatter" in report.markdown(RECS + [far])
+
+
+def test_variants_group_by_model_and_the_readme_block_is_regenerated_in_place():
+    t1 = lambda r: dict(r, design=dict(r["design"], time_s=1.0), feed={"max_lag_fraction": 0.004})
+    pulp = t1(dict(_rec(110, 3, 5, 0, 5e3, 8.0), name="pulp"))
+    pulp["design"] = dict(pulp["design"], pulp_cohesion=0.0)
+    recs = [t1(r) for r in RECS] + [pulp]
+    v = report.variants(recs)
+    base = next(x for x in v if x["pulp_cohesion"] is None and x["strength_Pa"] == 5e3)
+    assert base["plans"] == [0, 1, 2] and base["G1_product"][0] == pytest.approx(5.0)
+    assert base["G1_product"][1] == pytest.approx(1.0) and base["feed_max_lag"] == 0.004
+    assert next(x for x in v if x["pulp_cohesion"] == 0.0)["G1_product"] == (8.0, None)
+    scan = {r["strength_Pa"]: r for r in report.sections(recs)["scan"]}
+    assert scan[5e3]["plans"] == [0, 1, 2]  # the pulp run stays out of the scan
+    doc = "# title\n\ntext\n<!-- generated:device-variants -->\nold\n<!-- end:device-variants -->\ntail\n"
+    once = report.render_readme(doc, recs)
+    assert once == report.render_readme(once, recs) and "old" not in once and once.endswith("tail\n")
+    assert "| slice-closed | Table 3 | none | - | 5e+03 | 3 | 5.00 ± 1.00 |" in once
+    assert "Lowest centre G1 among the variants: 5.00 %" in once and "below 10 %" in once

@@ -30,6 +30,37 @@ def snapshot(state, seed_material: int = 0) -> dict:
             "kind": np.where(mat == seed_material, 0, 1).astype(np.int32)}
 
 
+def screen_layer(snap: dict, dims, within: float = 0.5e-3) -> dict:
+    """What lies against the screen in one snapshot (``snapshot``): spheres of each kind whose
+    surface is within ``within`` (m) of the screen (rho + r >= R_s - within), the flesh spheres
+    among them whose centre is over a hole (``Dimensions.hole_offset`` < d/2) and, for the flesh,
+    how many lie in radial bands (rho < R_s - 30 mm, within 30 mm, within 10 mm)."""
+    import jax
+    import jax.numpy as jnp
+    pos, r, kind = np.asarray(snap["pos"]), np.asarray(snap["radius"]), np.asarray(snap["kind"])
+    rs = dims.screen_radius
+    rho = np.hypot(pos[:, 1], pos[:, 2])
+    at = rho + r >= rs - within
+    flesh, seed = kind == 1, kind == 0
+    over = np.zeros(len(pos), bool)
+    if (at & flesh).any():
+        off = np.asarray(jax.vmap(dims.hole_offset)(jnp.asarray(pos[at & flesh])))
+        over[np.flatnonzero(at & flesh)] = off < 0.5 * dims.hole_diameter
+    return {"time_s": float(snap["time"]), "flesh": int(flesh.sum()), "seed": int(seed.sum()),
+            "flesh_at_screen": int((at & flesh).sum()), "seed_at_screen": int((at & seed).sum()),
+            "flesh_at_screen_over_hole": int(over.sum()),
+            "flesh_beyond_30mm": int((flesh & (rho < rs - 0.03)).sum()),
+            "flesh_within_30mm": int((flesh & (rho >= rs - 0.03)).sum()),
+            "flesh_within_10mm": int((flesh & (rho >= rs - 0.01)).sum())}
+
+
+def read_snapshots(path) -> list[dict]:
+    """The snapshots of a run file (``write_run``), in order."""
+    with h5py.File(path, "r") as f:
+        g = f["snapshots"]
+        return [{**{k: g[key][k][:] for k in g[key]}, "time": float(g[key].attrs["time"])} for key in sorted(g)]
+
+
 def _jsonable(obj):
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
         return {f.name: _jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}

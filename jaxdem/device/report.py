@@ -50,8 +50,11 @@ def _design(r):
 
 
 def _baseline(r):
-    """A run of the production slice with Table 3's cohesion (the scan and the sweeps)."""
-    return r.get("config") == "slice" and r["design"].get("cohesion_scale") is None
+    """A run of the production model (``separator.PRODUCTION``) with Table 3's cohesion and no
+    pulp (the scan and the sweeps)."""
+    from .separator import PRODUCTION
+    return (r.get("config") == PRODUCTION.name and r["design"].get("cohesion_scale") is None
+            and r["design"].get("pulp_cohesion") is None)
 
 
 def _at(r, t_end):
@@ -95,7 +98,7 @@ def provisional_strength(records) -> float | None:
 
 def _variant(r):
     d = r["design"]
-    return (r.get("config"), d.get("cohesion_scale"), d.get("pulp_cohesion"), _strength(r))
+    return (r.get("config"), d.get("cohesion_scale"), d.get("pulp_cohesion"), _strength(r), d.get("pulp_drain_m"))
 
 
 def variants(records) -> list[dict]:
@@ -109,15 +112,60 @@ def variants(records) -> list[dict]:
     out = []
     for key in sorted(groups, key=lambda k: tuple("" if v is None else str(v) for v in k)):
         rs = groups[key]
-        cfg, jkr, pulp, strength = key
+        cfg, jkr, pulp, strength, drain = key
         lag = [r["feed"]["max_lag_fraction"] for r in rs if r.get("feed")]
         out.append({"config": cfg, "cohesion_scale": jkr, "pulp_cohesion": pulp, "strength_Pa": strength,
+                    "pulp_drain_m": drain,
                     "plans": sorted(r["design"]["plan"] for r in rs),
                     "G1_product": _stats([r.get("G1_product") for r in rs])[:2],
                     "G2_product": _stats([r.get("G2_product") for r in rs])[:2],
                     "juice_flesh_fraction": _stats([r["juice_kg"]["flesh"] / r["fed_kg"]["flesh"] for r in rs])[0],
                     "feed_max_lag": max(lag) if lag else None})
     return out
+
+
+def variants_table(sec: dict) -> list[str]:
+    """The centre's model variants (``variants``) as markdown lines, with the paper's centre."""
+    pc = sec["paper"]
+    m8 = _stats(pc["table8_G1"])[0]
+    lines = ["`slice`: the inlet opening (120 mm wide) and its chute over the whole slice; `slice-closed`: the "
+             "screen closed all round and the feed inside the drum (a slice downstream of the inlet); "
+             "`cohesion`: Table 3's flesh-flesh and seed-flesh JKR surface energy x this factor for all "
+             "flesh; `pulp`: a flesh sphere whose bonds have all broken becomes pulp with this x Table 3's "
+             "surface energies (intact flesh keeps them); `drain`: pulp sieves within this distance of the "
+             f"screen over a hole (its juice draining through what lies on the screen). Paper: Table 8 centre G1 {_fmt(m8)} %, G2 "
+             f"{_fmt(_stats(pc['table8_G2'])[0])} %; prototype G1 {_fmt(pc['prototype_G1'])} %.", "",
+             "| config | cohesion | pulp | drain | sigma_c (Pa) | plans | G1 product % | G2 % | flesh sieved | "
+             "feed: largest lag behind plan |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for v in sec["variants"]:
+        g1, g2 = v["G1_product"], v["G2_product"]
+        sd = "" if g1[1] is None else " ± " + _fmt(g1[1])
+        lag = v["feed_max_lag"]
+        jkr = "Table 3" if v["cohesion_scale"] is None else f"x {v['cohesion_scale']:g}"
+        pulp = "none" if v["pulp_cohesion"] is None else f"x {v['pulp_cohesion']:g}"
+        drain = "-" if v["pulp_drain_m"] is None else f"{1e3 * v['pulp_drain_m']:g} mm"
+        lines.append(f"| {v['config']} | {jkr} | {pulp} | {drain} | {v['strength_Pa']:.3g} | {len(v['plans'])} | "
+                     f"{_fmt(g1[0])}{sd} | {_fmt(g2[0])} | {_fmt(100 * v['juice_flesh_fraction'], 1)} % | "
+                     f"{'n/a' if lag is None else _fmt(100 * lag, 1) + ' %'} |")
+    best = min((v for v in sec["variants"] if v["G1_product"][0] is not None), key=lambda v: v["G1_product"][0],
+               default=None)
+    if best is not None:
+        lines += ["", f"Lowest centre G1 among the variants: {_fmt(best['G1_product'][0])} % ({best['config']}, "
+                      f"cohesion {'Table 3' if best['cohesion_scale'] is None else 'x %g' % best['cohesion_scale']}, "
+                      f"pulp {'none' if best['pulp_cohesion'] is None else 'x %g' % best['pulp_cohesion']}; "
+                      f"{len(best['plans'])} plan{'s' if len(best['plans']) > 1 else ''}): "
+                      f"{'below' if best['G1_product'][0] < 10 else 'not below'} 10 %."]
+    return lines
+
+
+def render_readme(doc: str, records) -> str:
+    """``doc`` (README text) with its ``<!-- generated:device-variants -->`` block written from
+    ``records``; the block is appended if missing."""
+    import re
+    body = "\n".join(variants_table(sections(records)))
+    block = f"<!-- generated:device-variants -->\n{body}\n<!-- end:device-variants -->"
+    pat = re.compile(r"<!-- generated:device-variants -->.*?<!-- end:device-variants -->", re.S)
+    return pat.sub(lambda _: block, doc) if pat.search(doc) else doc.rstrip() + "\n\n" + block + "\n"
 
 
 def sections(records) -> dict:
@@ -251,24 +299,7 @@ def markdown(records, figures: dict | None = None) -> str:
             lines.append(f"| {x['cohesion_scale']:g} | {x['strength_Pa']:.3g} | {x['plan']} | {_fmt(x['G1_product'])} | "
                          f"{_fmt(x['G2_product'])} | {_fmt(x['baseline_G1_product'])} | {_fmt(x['baseline_G2_product'])} |")
     if sec.get("variants"):
-        lines += ["", "## Model variants at the centre (110 r/min, 3 mm, 5 deg, 1 s)", "",
-                  "`slice`: the inlet opening (120 mm wide) and its chute over the whole slice; `slice-closed`: the "
-                  "screen closed all round and the feed inside the drum (a slice downstream of the inlet); "
-                  "`cohesion`: Table 3's flesh-flesh and seed-flesh JKR surface energy x this factor for all "
-                  "flesh; `pulp`: a flesh sphere whose bonds have all broken becomes pulp with this x Table 3's "
-                  "surface energies (intact flesh keeps them).", "",
-                  "| config | cohesion | pulp | sigma_c (Pa) | plans | G1 product % | G2 % | flesh sieved | "
-                  "feed: largest lag behind plan |", "|---|---|---|---|---|---|---|---|---|"]
-        for v in sec["variants"]:
-            g1, g2 = v["G1_product"], v["G2_product"]
-            sd = "" if g1[1] is None else " ± " + _fmt(g1[1])
-            lag = v["feed_max_lag"]
-            jkr = "Table 3" if v["cohesion_scale"] is None else f"x {v['cohesion_scale']:g}"
-            pulp = "none" if v["pulp_cohesion"] is None else f"x {v['pulp_cohesion']:g}"
-            lines.append(f"| {v['config']} | {jkr} | {pulp} | "
-                         f"{v['strength_Pa']:.3g} | {len(v['plans'])} | {_fmt(g1[0])}{sd} | {_fmt(g2[0])} | "
-                         f"{_fmt(100 * v['juice_flesh_fraction'], 1)} % | "
-                         f"{'n/a' if lag is None else _fmt(100 * lag, 1) + ' %'} |")
+        lines += ["", "## Model variants at the centre (110 r/min, 3 mm, 5 deg, 1 s)", ""] + variants_table(sec)
     if sec.get("holes"):
         h = sec["holes"]
         lines += ["", "## Hole rows along the axis (`slice-axial`) against rows round the circumference (`slice`)", "",
@@ -336,12 +367,15 @@ def figures(records, out_dir) -> dict:
         fig.savefig(out_dir / "g1_vs_strength.png", dpi=120)
         plt.close(fig)
         made["G1 against flesh bond strength"] = "g1_vs_strength.png"
-    centre = [r for r in records if _design(r) == CENTRE and _baseline(r)]
+    centre = [r for r in records if _design(r) == CENTRE and r["design"].get("time_s") == 1.0]
     if centre:
         fig, axs = plt.subplots(1, 2, figsize=(9, 3.5))
         for r in centre:
             t = np.asarray(r["series"]["time"])
-            lab = f"{_strength(r):.3g} Pa, plan {r['design']['plan']}"
+            cfg, jkr, pulp, s, drain = _variant(r)
+            lab = (f"{cfg}{'' if jkr is None else f' cohesion x{jkr:g}'}{'' if pulp is None else f' pulp x{pulp:g}'}"
+                   f"{'' if drain is None else f' drain {1e3 * drain:g} mm'}, "
+                   f"{s:.3g} Pa, plan {r['design']['plan']}")
             axs[0].plot(t, 1e3 * np.asarray(r["series"]["juice_flesh_kg"], float), label=lab)
             axs[1].plot(t, np.asarray(r["series"]["broken_bonds"], float) / max(r["bonds_total"], 1), label=lab)
         axs[0].set_xlabel("time (s)")

@@ -36,9 +36,10 @@ class Case:
     flesh_strength: float | None = None  # sigma_c, Pa (None: bodies.FLESH_STRENGTH)
     flesh_shear_strength: float | None = None  # tau_c, Pa (None: = sigma_c)
     time: float | None = None  # s of machine time (None: the config's)
-    config: str = "slice"
+    config: str = "slice-closed"  # separator.PRODUCTION
     cohesion_scale: float | None = None  # x the JKR surface energy of flesh-flesh and seed-flesh (None: Table 3)
     pulp_cohesion: float | None = None  # broken flesh's JKR x Table 3's (None: the config's)
+    pulp_drain: float | None = None  # m, pulp drains from this far off the screen (None: the config's)
 
     @property
     def name(self) -> str:
@@ -46,7 +47,8 @@ class Case:
         t = "" if self.time is None else f"_t{self.time:g}"
         j = "" if self.cohesion_scale is None else f"_jkr{self.cohesion_scale:g}"
         u = "" if self.pulp_cohesion is None else f"_pulp{self.pulp_cohesion:g}"
-        return f"{self.config}_A{self.speed:g}_B{self.gap:g}_C{self.angle:g}_p{self.plan}{s}{t}{j}{u}"
+        w = "" if self.pulp_drain is None else f"_drain{1e3 * self.pulp_drain:g}mm"
+        return f"{self.config}_A{self.speed:g}_B{self.gap:g}_C{self.angle:g}_p{self.plan}{s}{t}{j}{u}{w}"
 
 
 def _bond_count(system) -> int:
@@ -109,6 +111,8 @@ def run_case(case: Case, config: SeparatorConfig | None = None, out: str | Path 
     cfg = config or CONFIGS[case.config]
     if case.pulp_cohesion is not None:
         cfg = dataclasses.replace(cfg, pulp_cohesion=float(case.pulp_cohesion))
+    if case.pulp_drain is not None:
+        cfg = dataclasses.replace(cfg, pulp_drain=float(case.pulp_drain))
     dio.check_run_options(time=case.time, snapshot_every=snapshot_every, flesh_strength=case.flesh_strength,
                           flesh_shear_strength=case.flesh_shear_strength, segment=segment, plan=case.plan)
     t_build = _time.perf_counter()
@@ -161,7 +165,8 @@ def run_case(case: Case, config: SeparatorConfig | None = None, out: str | Path 
     design = {"speed_rpm": case.speed, "gap_mm": case.gap, "angle_deg": case.angle, "plan": case.plan,
               "time_s": t_run, "flesh_strength_Pa": case.flesh_strength,
               "flesh_shear_strength_Pa": case.flesh_shear_strength, "g1_basis": cfg.g1_basis,
-              "cohesion_scale": case.cohesion_scale, "pulp_cohesion": cfg.pulp_cohesion}
+              "cohesion_scale": case.cohesion_scale, "pulp_cohesion": cfg.pulp_cohesion,
+              "pulp_drain_m": cfg.pulp_drain}
     k = max(1, len(series["time"]) // SERIES_SAMPLES)
     doc = {"name": case.name, "design": design, "config": cfg.name, **res,
            "bonds_total": _bond_count(sep.system),

@@ -122,6 +122,7 @@ class SeparatorConfig:
     g1_basis: str = "outlet"  # which G1 the run reports as G1 (G1_BASES); both are always computed
     scratch_scale: float = damage_mod.DEFAULT_SCALE  # N, Weibull scale F0 of the scratch rule (to calibrate)
     pulp_cohesion: float | None = None  # broken flesh becomes pulp with this x Table 3's JKR (None: no pulp)
+    pulp_drain: float | None = None  # m, pulp's juice drains from this far off the screen (None: sieve_tolerance)
 
     def validate(self):
         self.dims.validate()
@@ -147,6 +148,9 @@ class SeparatorConfig:
         if self.pulp_cohesion is not None and not (self.pulp_cohesion >= 0 and math.isfinite(self.pulp_cohesion)):
             raise ConfigError(f"config.pulp_cohesion: must be finite and >= 0 (x Table 3's flesh JKR) or None, "
                               f"got {self.pulp_cohesion}")
+        if self.pulp_drain is not None and not (0 < self.pulp_drain < 0.02 and self.pulp_cohesion is not None):
+            raise ConfigError(f"config.pulp_drain: must be in (0, 0.02) m, with pulp_cohesion set, or None; got "
+                              f"{self.pulp_drain} (pulp_cohesion {self.pulp_cohesion})")
         if self.g1_basis not in G1_BASES:
             raise ConfigError(f"config.g1_basis: must be one of {G1_BASES}, got {self.g1_basis!r}")
         return self
@@ -197,6 +201,8 @@ SLICE_AXIAL = dataclasses.replace(
 #: out of the screen's reach; in the machine the opening is over the first 300 mm only.
 SLICE_CLOSED = dataclasses.replace(SLICE, name="slice-closed", feed_speed=0.5, free_cells=True,
                                    dims=dataclasses.replace(SLICE.dims, inlet_opening=False))
+#: The production model: the runs, campaigns and report default to it.
+PRODUCTION = SLICE_CLOSED
 CONFIGS = {"slice": SLICE, "slice-closed": SLICE_CLOSED, "full": FULL, "reduced": REDUCED, "drum3": VALIDATION, "slice-axial": SLICE_AXIAL}
 
 
@@ -224,6 +230,7 @@ class DeviceParams:
     scraper_walls: tuple = static_field(default=())
     steel_walls: tuple = static_field(default=())
     n_walls: int = static_field(default=0)  # W, walls of the system (the damage state's (N, W) overlaps)
+    pulp_drain: jnp.ndarray = None  # () m, pulp sieves within this of the screen (None: sieve_tolerance)
 
 
 @pytree_dataclass
@@ -358,8 +365,12 @@ def sieve_stage(dp: DeviceParams, p, group):
     n = p.capacity
     candidate = p.active & is_flesh(dp, p.material) & (group < n) & zone
     labels = jnp.where(group < n, group, jnp.arange(n, dtype=group.dtype))
+    tolerance = dp.sieve_tolerance
+    if dp.pulp_material >= 0 and dp.pulp_drain is not None:
+        # juice of crushed flesh drains through what lies on the screen (the seed layer)
+        tolerance = jnp.where(p.material == dp.pulp_material, dp.pulp_drain, dp.sieve_tolerance)
     return fragments_mod.fragment_passes(p.pos, p.radius, labels, candidate, dims.hole_offset, dp.hole_radius,
-                                         dp.screen_radius, dp.sieve_tolerance)
+                                         dp.screen_radius, tolerance)
 
 
 def outlet_stage(dp: DeviceParams, p, x_fed, group, blocked):
@@ -536,7 +547,8 @@ def device_params(design: Design, dims: Dimensions, materials: MaterialTable, wa
     f = lambda v: jnp.asarray(v, dtype)
     # the plan's scratch draws: one uniform per seed clump, from its own stream of the plan
     u = np.random.default_rng([int(plan), 0x5C7A]).random(max(int(n_seeds), 0))
-    return DeviceParams(design=design, outlet_x=f(dims.outlet_x), screen_radius=f(dims.screen_radius),
+    drain = None if config.pulp_drain is None else f(config.pulp_drain)
+    return DeviceParams(design=design, outlet_x=f(dims.outlet_x), screen_radius=f(dims.screen_radius), pulp_drain=drain,
                         damage=damage_mod.damage_params(config.scratch_scale, dtype=dtype), scratch_u=f(u),
                         hole_radius=f(0.5 * dims.hole_diameter), sieve_tolerance=f(config.sieve_tolerance),
                         lost_margin=f(config.lost_margin), steel_estar=f(est), dims=dims,

@@ -1,0 +1,37 @@
+"""What lies against the screen over a device run, from its HDF5 snapshots.
+
+    python -m experiments.screen_layer RUN.h5 [RUN.h5 ...] --config slice-closed \
+        --out experiments/results/device/checks/screen_layer.json
+
+Each run file is written by ``experiments.separator --out RUN.h5 --snapshot-every 0.05``; the
+JSON holds, per run and snapshot, the flesh and seed spheres within 0.5 mm of the screen, the
+flesh among them over a hole, and the flesh in radial bands (``jaxdem.device.io.screen_layer``).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def main(argv=None) -> int:
+    from jaxdem.device import io as dio
+    from jaxdem.device.separator import CONFIGS
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("runs", nargs="+")
+    ap.add_argument("--config", choices=tuple(CONFIGS), default="slice-closed")
+    ap.add_argument("--out", default=None)
+    a = ap.parse_args(argv)
+    dims = CONFIGS[a.config].dims
+    doc = {Path(p).stem: {"config": a.config, "snapshots": [dio.screen_layer(s, dims) for s in dio.read_snapshots(p)]}
+           for p in a.runs}
+    text = json.dumps(doc, indent=1, allow_nan=False)
+    if a.out:
+        Path(a.out).write_text(text)
+    print(text if not a.out else f"wrote {a.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,35 @@
+"""The screen-layer census of a snapshot: spheres against the screen by kind, the flesh among
+them over a hole, the flesh in radial bands; constructed positions with known answers."""
+import math
+
+import numpy as np
+
+from jaxdem.device import io as dio
+from jaxdem.device.separator import SLICE_CLOSED
+
+DIMS = SLICE_CLOSED.dims
+
+
+def _at(x, theta, r, inset):
+    rho = DIMS.screen_radius - r - inset
+    return [x, rho * math.cos(theta), rho * math.sin(theta)]
+
+
+def test_census_of_constructed_spheres():
+    p, px, rs = DIMS.circumferential_pitch, DIMS.row_pitch, DIMS.screen_radius
+    hole = (0.5 * px, 0.0)  # row 0's hole at arc length 0
+    between = (0.5 * px, 0.5 * p / rs)  # half a pitch along the row: 4.5 mm from both holes > d/2
+    r = 2e-3
+    pos = [_at(*hole, r, 1e-4),  # flesh at the screen over a hole
+           _at(*between, r, 1e-4),  # flesh at the screen, not over a hole
+           _at(px, 1.0, r, 0.4e-3),  # flesh within 0.5 mm (x between two rows: over no hole)
+           _at(px, 2.0, r, 0.6e-3),  # flesh 0.6 mm off: not at the screen, within 10 mm
+           _at(px, 3.0, r, 0.02),  # flesh 20 mm in
+           _at(px, -1.0, r, 0.05),  # flesh 50 mm in
+           _at(px, -2.0, 1.78e-3, 1e-4)]  # a seed member at the screen
+    snap = {"time": 0.5, "pos": np.array(pos), "radius": np.array([r] * 6 + [1.78e-3]),
+            "kind": np.array([1] * 6 + [0])}
+    c = dio.screen_layer(snap, DIMS)
+    assert c == {"time_s": 0.5, "flesh": 6, "seed": 1, "flesh_at_screen": 3, "seed_at_screen": 1,
+                 "flesh_at_screen_over_hole": 1, "flesh_beyond_30mm": 1, "flesh_within_30mm": 5,
+                 "flesh_within_10mm": 4}
