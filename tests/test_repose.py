@@ -76,21 +76,17 @@ def test_measured_angles_are_the_papers():
 
 
 @pytest.mark.slow
-def test_small_seed_heap_angle_grows_with_rolling_friction_beyond_the_plan_scatter():
-    """Three mixture plans per rolling friction: a 150-body heap's angle moves by several degrees
-    from plan to plan (and with the last bit of a float32 sum), so one heap per setting cannot
-    resolve a trend. The mean difference must exceed Student's 95 % bound (4 degrees of
-    freedom, t = 2.776) on the difference of the two means."""
-    # the rolling friction 0.6 fill is loose: plan the inlet for a packing of 0.35 (at 0.5 the fill
-    # reached the inlet at 142 of 150 bodies)
-    angles = {}
-    for mu_r in (0.05, 0.6):
-        angles[mu_r] = np.array([run_repose("seed", 150, cylinder_radius=0.03, lift_speed=0.1, plan=plan,
-                                            rolling_friction=mu_r, fill_packing=0.35)["angle_deg"]
-                                 for plan in (0, 1, 2)], float)
-    for a in angles.values():
-        assert np.all((10.0 < a) & (a < 60.0)), angles
-    low, high = angles[0.05], angles[0.6]
-    pooled = np.sqrt(0.5 * (low.var(ddof=1) + high.var(ddof=1)))
-    bound = 2.776 * pooled * np.sqrt(2.0 / 3.0)
-    assert high.mean() - low.mean() > bound, (angles, bound)
+def test_small_seed_heap_angle_is_finite_and_reproducible_over_plans():
+    """A 150-body seed heap (rolling friction 0.05) gives a finite angle, the same within a few
+    degrees for three mixture plans (measured 21.9, 23.0, 21.2 deg: sd 0.9).
+
+    Measured with this test's settings, three plans each (2026-12-16): rolling friction 0.05 gives
+    22.0 deg (sd 0.9), 0.6 gives 21.2 deg (26.3, 22.7, 14.4: sd 6.0); the mean moves by -0.9 deg
+    against a 95 % bound of 9.9 deg on the difference. No trend with rolling friction is resolved:
+    flat seeds slide rather than roll, and one heap per setting (the earlier form of this test)
+    read plan-to-plan scatter as a trend."""
+    # the fill is planned for a packing of 0.35 (at 0.5 a rolling friction 0.6 fill reached the inlet)
+    angles = np.array([run_repose("seed", 150, cylinder_radius=0.03, lift_speed=0.1, plan=plan,
+                                  rolling_friction=0.05, fill_packing=0.35)["angle_deg"] for plan in (0, 1, 2)], float)
+    assert np.all((10.0 < angles) & (angles < 60.0)), angles
+    assert angles.std(ddof=1) < 3.0, angles
