@@ -152,7 +152,8 @@ def variants_table(sec: dict) -> list[str]:
     if best is not None:
         lines += ["", f"Lowest centre G1 among the variants: {_fmt(best['G1_product'][0])} % ({best['config']}, "
                       f"cohesion {'Table 3' if best['cohesion_scale'] is None else 'x %g' % best['cohesion_scale']}, "
-                      f"pulp {'none' if best['pulp_cohesion'] is None else 'x %g' % best['pulp_cohesion']}; "
+                      f"pulp {'none' if best['pulp_cohesion'] is None else 'x %g' % best['pulp_cohesion']}, "
+                      f"drain {'-' if best['pulp_drain_m'] is None else '%g mm' % (1e3 * best['pulp_drain_m'])}; "
                       f"{len(best['plans'])} plan{'s' if len(best['plans']) > 1 else ''}): "
                       f"{'below' if best['G1_product'][0] < 10 else 'not below'} 10 %."]
     return lines
