@@ -1,10 +1,10 @@
 """The seed paper's outcomes of a device run, hard and smooth.
 
 G1, melon-seed impurity rate (paper Eq. 1): G1 = 100 M1 / Mt1, with Mt1 the mass of everything
-collected at the seed outlet and M1 the flesh among it.
+that left by the seed outlet (``out``) and M1 the flesh among it.
 
 G2, melon-seed scratch rate (paper Eq. 2): G2 = 100 M2 / Mt2, with Mt2 the mass of the seeds in
-the sample (those collected at the seed outlet) and M2 the scratched ones. ``G2_fed`` is the same
+the sample (those that left by the seed outlet) and M2 the scratched ones. ``G2_fed`` is the same
 over every seed fed (the sample of a short run can be small).
 
 "Scratched" (not defined in the paper; defined here physically): Weibull weakest-link damage
@@ -15,7 +15,7 @@ The hard rule scratches seed b iff u_b < P_b with u_b the plan's uniform draw pe
 is exactly the expected value of the hard G2.
 
 Smooth surrogates (for gradients with respect to A, B, C):
-* a soft count of arrival at the seed outlet: a collected sphere counts 1, a sphere in the
+* a soft count of arrival at the seed outlet: a sphere that left by it counts 1, a sphere in the
   juice 0, a sphere still inside sigmoid((x - x_out) / w_x) (``soft_width`` w_x = 5 mm): its
   distance past the outlet plane, negative inside;
 * the scratch probability P_b in place of the hard draw;
@@ -31,7 +31,7 @@ import numpy as np
 
 from .. import mixture as mixture_mod
 from . import damage as damage_mod
-from .separator import DeviceParams, DeviceState, device_params_of, device_state
+from .separator import OUT_EXIT, DeviceParams, DeviceState, device_params_of, device_state
 
 SOFT_WIDTH = 5e-3  # m
 
@@ -73,7 +73,7 @@ def outcomes(system, state, soft_width=SOFT_WIDTH, g1_basis: str = "outlet") -> 
     m = p.mass
     seed = p.material == dp.seed_material
     flesh = ~seed
-    out = ds.exit == 2
+    out = ds.exit == OUT_EXIT
     inside = p.active
     fed = (ds.exit > 0) | inside
     # hard

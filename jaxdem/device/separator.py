@@ -53,7 +53,7 @@ after the mixture step, before the clumps follow; ``device_params_of`` / ``devic
 4. Seed outlet: a sphere whose centre passes the outlet plane x = x_out (periodic slice: whose
    unwrapped path from its feed point passes ``Dimensions.axial_path``) leaves there, with its
    whole piece (a seed's clump, a flesh fragment). Counted in ``out`` and deactivated.
-5. Balance: per kind, fed = inside + juice + collected is checked in integer counts every step
+5. Balance: per kind, fed = inside + juice + out is checked in integer counts every step
    (exact); masses are accumulated alongside. A failure records the step in ``balance_step``.
 6. Seed loads: for every sphere, the largest elastic normal force it met on steel (screen, shaft,
    scrapers, end wall) so far, F = 4/3 E* sqrt(r) delta_max^(3/2) from the wall contacts' largest
@@ -85,6 +85,9 @@ from ..pytree import pytree_dataclass, replace, static_field
 from .geometry import Design, Dimensions, device_walls, in_chute, make_design, with_design
 
 SEED_KIND, FLESH_KIND = 0, 1
+#: ``DeviceState.exit`` codes: where a sphere left. The seed outlet is called ``out`` throughout
+#: (the ``out_*`` counts, the records' ``out_kg``); the juice outlet ``juice``.
+INSIDE, JUICE_EXIT, OUT_EXIT = 0, 1, 2
 KINDS = ("seed", "flesh")
 
 FULL_LENGTH = 1.150  # m, the paper's scraper length
@@ -240,7 +243,7 @@ class DeviceState:
 
     prev_active: jnp.ndarray  # (N,) bool, active after the last device step
     x_fed: jnp.ndarray  # (N,) m, axial position where the sphere was fed (periodic slice: path origin)
-    exit: jnp.ndarray  # (N,) int32: 0 not out, 1 juice outlet, 2 seed outlet
+    exit: jnp.ndarray  # (N,) int32: INSIDE, JUICE_EXIT (juice outlet) or OUT_EXIT (seed outlet)
     exit_time: jnp.ndarray  # (N,) s (-1 while in)
     peak_force: jnp.ndarray  # (N,) N, largest elastic normal force met on steel
     fed_n: jnp.ndarray  # (2,) int32
@@ -405,7 +408,7 @@ def _after(dp: DeviceParams, ds: DeviceState, p, ctx):
     juice = sieve_stage(dp, p, group) & ~lost
     out = outlet_stage(dp, p, x_fed, group, juice | lost)
     leave = juice | out
-    exit_code = jnp.where(juice, 1, jnp.where(out, 2, ds.exit))
+    exit_code = jnp.where(juice, JUICE_EXIT, jnp.where(out, OUT_EXIT, ds.exit))
     exit_time = jnp.where(leave, state.time, ds.exit_time)
     juice_n = ds.juice_n + _per_kind(juice, kind, 1).astype(jnp.int32)
     juice_m = ds.juice_m + _per_kind(juice, kind, m)
