@@ -2,7 +2,7 @@
 
     python -m experiments.separator --speed 110 --gap 3 --angle 5 [--config slice-closed|slice|reduced|full] \
         [--time 1.0] [--out run.h5] [--json] [--plan 0] [--snapshot-every 0.01] [--float64] \
-        [--flesh-strength PA] [--flesh-shear-strength PA] [--g1-basis product|outlet] [--pulp-cohesion K]
+        [--flesh-strength PA] [--flesh-shear-strength PA] [--g1-basis product|outlet] [--pulp-cohesion K [--pulp-drain M]]
 
 The default is the production model (``slice-closed``: a periodic axial slice of the machine,
 its screen closed all round and the mixture fed inside the drum, under the paper's protocol,

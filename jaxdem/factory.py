@@ -387,6 +387,20 @@ def mixture(materials: MaterialTable, total_mass: float, seed_fraction: float, r
                    cell=cell, n_cells=len(cells))
 
 
+def _clear(points, reach, p: Particles, time, walls, period):
+    """(K,) bool: no active sphere's surface and no wall comes within ``reach`` (K,) or () of
+    the point (K, 3) (inactive slots never block; ``period`` > 0: nearest x image)."""
+    d = p.pos[None, :, :] - points[:, None, :]
+    if period:
+        d = d.at[..., 0].set(d[..., 0] - period * jnp.round(d[..., 0] / period))
+    free = jnp.sqrt(jnp.sum(d ** 2, -1)) - p.radius[None, :]
+    free = jnp.where(p.active[None, :], free, jnp.inf)
+    clear = jnp.min(free, axis=1) >= reach
+    for w in walls:
+        clear = clear & (jax.vmap(lambda x, w=w: w.distance(x, time))(points) >= reach)
+    return clear
+
+
 def _free_cell_insert(ip: InsertParams, ist: InsertState, p: Particles, time, walls, period):
     """``(ok (C,), c (C,), shift (C, 3))``: the due candidates, in order, each moved from its
     planned cell to the next clear one (search from cell ``next mod S``, so the cells take
@@ -398,13 +412,9 @@ def _free_cell_insert(ip: InsertParams, ist: InsertState, p: Particles, time, wa
     valid = cand < n_p
     c = jnp.where(valid, cand, 0)
     due = jnp.cumprod((valid & (ip.due[c] <= time)).astype(jnp.int32)).astype(bool)
-    d = p.pos[None, :, :] - ip.cells[:, None, :]
-    if period:
-        d = d.at[..., 0].set(d[..., 0] - period * jnp.round(d[..., 0] / period))
-    free = jnp.where(p.active[None, :], jnp.sqrt(jnp.sum(d ** 2, -1)) - p.radius[None, :], jnp.inf)
-    clear = jnp.min(free, axis=1) >= ip.cell_clearance
-    for w in walls:
-        clear = clear & (jax.vmap(lambda x, w=w: w.distance(x, time))(ip.cells) >= ip.cell_clearance)
+    # the (S, N) cell census only while a body is due (the feed lasts a fraction of the run)
+    clear = jax.lax.cond(due[0], lambda: _clear(ip.cells, ip.cell_clearance, p, time, walls, period),
+                         lambda: jnp.zeros((n_c,), bool))
     start = jnp.mod(ist.next, n_c)
     order = jnp.mod(start + jnp.arange(n_c), n_c)
     rank = jnp.cumsum(clear[order].astype(jnp.int32))
@@ -437,15 +447,7 @@ def insert(ip: InsertParams, ist: InsertState, particles: Particles, time, cpara
     c = jnp.where(valid, cand, 0)
     due = ip.due[c] <= time
     site = ip.site[c]
-    # distance from each candidate's site to each active sphere's surface (inactive: never blocks)
-    d = p.pos[None, :, :] - site[:, None, :]
-    if period:
-        d = d.at[..., 0].set(d[..., 0] - period * jnp.round(d[..., 0] / period))
-    free = jnp.sqrt(jnp.sum(d ** 2, -1)) - p.radius[None, :]
-    free = jnp.where(p.active[None, :], free, jnp.inf)
-    clear = jnp.min(free, axis=1) >= ip.clearance[c]
-    for w in walls:
-        clear = clear & (jax.vmap(lambda x, w=w: w.distance(x, time))(site) >= ip.clearance[c])
+    clear = _clear(site, ip.clearance[c], p, time, walls, period)
     ok = jnp.cumprod((valid & due & clear).astype(jnp.int32)).astype(bool)
     return _switch_on(ip, ist, p, ok, c, None, cparams, cstate)
 

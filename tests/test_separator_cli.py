@@ -35,6 +35,7 @@ BAD = [
     (["--angle", "60"], "angle"),
     (["--cohesion-scale", "-1"], "cohesion_scale"),
     (["--pulp-cohesion", "-1"], "pulp_cohesion"),
+    (["--pulp-cohesion", "0", "--pulp-drain", "-1"], "pulp_drain"),
 ]
 
 
