@@ -102,7 +102,7 @@ def _variant(r):
 
 
 def variants(records) -> list[dict]:
-    """The centre's model variants: every (config, cohesion scale, pulp cohesion, strength) run
+    """The centre's model variants: every (config, cohesion scale, pulp cohesion, strength, drain) run
     at 110/3/5 over 1 s, with its plans' G1 (mean, sd), G2, the flesh fraction sieved and the
     feed's largest lag behind its plan (records that carry it)."""
     groups = {}
