@@ -20,16 +20,19 @@ SWEEPS = [(70.0, 3.0, 5.0), (150.0, 3.0, 5.0), (110.0, 1.0, 5.0), (110.0, 5.0, 5
           (110.0, 3.0, 10.0)]
 
 
-def cases(study, strengths, plans, time, config, cohesion=None):
+def cases(study, strengths, plans, time, config, cohesion=None, pulp_cohesion=None, pulp_drain=None):
+    pulp = {"pulp_cohesion": pulp_cohesion, "pulp_drain": pulp_drain}
     if study == "cohesion":
-        return [Case(*CENTRE, plan=p, flesh_strength=strengths[0], time=time, config=config, cohesion_scale=cohesion)
-                for p in plans]
+        return [Case(*CENTRE, plan=p, flesh_strength=strengths[0], time=time, config=config, cohesion_scale=cohesion,
+                     **pulp) for p in plans]
     if study == "strength":
-        return [Case(*CENTRE, plan=p, flesh_strength=s, time=time, config=config) for s in strengths for p in plans]
+        return [Case(*CENTRE, plan=p, flesh_strength=s, time=time, config=config, **pulp)
+                for s in strengths for p in plans]
     if study == "centre":
-        return [Case(*CENTRE, plan=p, flesh_strength=strengths[0], time=time, config=config) for p in plans]
+        return [Case(*CENTRE, plan=p, flesh_strength=strengths[0], time=time, config=config, **pulp) for p in plans]
     if study == "sweeps":
-        return [Case(*d, plan=p, flesh_strength=strengths[0], time=time, config=config) for d in SWEEPS for p in plans]
+        return [Case(*d, plan=p, flesh_strength=strengths[0], time=time, config=config, **pulp)
+                for d in SWEEPS for p in plans]
     raise SystemExit(f"error: --study: one of strength, centre, sweeps, got {study!r}")
 
 
@@ -41,13 +44,17 @@ def main(argv=None) -> int:
     ap.add_argument("--plans", default="0", help="mixture plans, comma separated")
     ap.add_argument("--time", type=float, default=None, help="machine time (s); default: the config's (1 s)")
     ap.add_argument("--config", default="slice-closed")
+    ap.add_argument("--pulp-cohesion", type=float, default=None,
+                    help="broken flesh becomes pulp with this x Table 3's flesh JKR energy (default: no pulp)")
+    ap.add_argument("--pulp-drain", type=float, default=None,
+                    help="m: pulp sieves within this of the screen over a hole (needs --pulp-cohesion)")
     ap.add_argument("--only", default="0/1", help="K/M: run every M-th case from K")
     ap.add_argument("--out", default="experiments/results/device/runs")
     a = ap.parse_args(argv)
     strengths = [float(s) for s in a.strengths.split(",")]
     plans = [int(p) for p in a.plans.split(",")]
     k, m = (int(v) for v in a.only.split("/"))
-    todo = cases(a.study, strengths, plans, a.time, a.config, a.cohesion)[k::m]
+    todo = cases(a.study, strengths, plans, a.time, a.config, a.cohesion, a.pulp_cohesion, a.pulp_drain)[k::m]
     campaign(todo, a.out)
     return 0
 

@@ -26,6 +26,7 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import lax
 from jax_md import partition, space
 
 
@@ -115,6 +116,8 @@ def _allocator(spec: NeighbourSpec):
     fns = spec.make()
     cell_fns = partition.cell_list(jnp.asarray(spec.box), spec.cutoff + spec.skin, spec.capacity_multiplier)
 
+    update = functools.partial(_update_dense, spec)
+
     def allocate(positions, extra_capacity: int = 0):
         nbrs = fns.allocate(positions, extra_capacity=extra_capacity)
         if nbrs.cell_list_fn is not None:
@@ -122,10 +125,106 @@ def _allocator(spec: NeighbourSpec):
             # rebuild costs N x 27 x cell capacity, so the cell list grows by a quarter of it only
             # (it is sized from the same positions, so it holds them; an overflow reallocates again)
             cells = cell_fns.allocate(positions, extra_capacity=int(extra_capacity) // 4)
-            nbrs = nbrs.set(cell_list_fn=cell_fns, cell_list_capacity=cells.cell_capacity)
+            nbrs = nbrs.set(cell_list_fn=cell_fns, cell_list_capacity=cells.cell_capacity, update_fn=update)
         return nbrs
 
     return allocate
+
+
+@functools.lru_cache(maxsize=64)
+def _grid(spec: NeighbourSpec):
+    """jax-md's cell grid for ``spec`` (its own helpers, so the cells are bit for bit its cells):
+    ``(cell_size (3,), cells_per_side (3,) int32, cell_count, hash_multipliers (3,), shifts (27, 3))``."""
+    with jax.ensure_compile_time_eval():  # host constants, as jax-md's cell_list computes them
+        box = np.reshape(np.array(jnp.asarray(spec.box)), (1, -1))
+        _, cell_size, per_side, count = partition._cell_dimensions(3, box, spec.cutoff + spec.skin)
+        return (cell_size, per_side, int(count), partition._compute_hash_constants(3, per_side),
+                partition._neighboring_cells_arr(3))
+
+
+def rebuild_dense(spec: NeighbourSpec, position, cell_capacity: int, width: int):
+    """The Dense list jax-md's cell-list rebuild gives, slot for slot, in structure-of-arrays form.
+
+    Shapes: position (N, 3) (search positions, ``search_positions``); returns ``idx`` (N, width)
+    int32 (sentinel N), the largest cell occupancy and the largest row occupancy (both () int32;
+    above ``cell_capacity`` / ``width`` the list is incomplete and the caller flags an overflow).
+
+    Same candidates in the same order as ``jax_md.partition.neighbor_list`` (Dense, cell list):
+    particles are sorted by cell hash (stable), sorted particle k sits in slot k mod C of its
+    cell (C = ``cell_capacity``), rows scan the 27 neighbour cells in jax-md's order and each
+    cell's C slots in slot order; a candidate j is kept when j != i, j is not of i's rigid body
+    (``spec.groups``) and |r_i - r_j|^2 < (cutoff + skin)^2 (nearest x image when periodic);
+    the row keeps its first ``width`` kept candidates. Why not jax-md's own: it materialises
+    the whole cell grid (cells x C x 3 positions, mostly empty in a drum's bounding box),
+    gathers candidate positions as (N, 27 C, 3) blocks twice and compacts with a scatter;
+    here the cells are ranges of the sorted order (one start and count per cell), the
+    distances are taken per component on 1-D gathers, and the compaction is a binary search
+    of each row's running count (no scatter).
+    """
+    n = position.shape[0]
+    cell_size, per_side, count, mult, shifts = _grid(spec)
+    cutoff_sq = (spec.cutoff + spec.skin) ** 2
+    cells = jnp.mod(jnp.array(position / cell_size, dtype=jnp.int32), per_side)  # (N, 3)
+    hashes = jnp.sum(cells * mult, axis=1)
+    order = jnp.argsort(hashes)  # stable, as jax-md's
+    occupancy = jax.ops.segment_sum(jnp.ones_like(hashes), hashes, count)  # (cells,)
+    start = jnp.cumsum(occupancy) - occupancy
+    near = jnp.sum(jnp.mod(cells[:, None, :] + shifts[None], per_side) * mult, axis=2)  # (N, 27)
+    c0, cn = start[near][..., None], occupancy[near][..., None]
+    slot = jnp.arange(cell_capacity, dtype=jnp.int32)
+    r = jnp.mod(slot - c0, cell_capacity)  # (N, 27, C): rank in the cell of the particle in slot s
+    k = jnp.minimum(c0 + r, n - 1)
+    j = jnp.where(r < cn, order[k], n).reshape(n, -1)  # (N, M) candidates, M = 27 C
+    jj = jnp.minimum(j, n - 1)
+    d = [position[:, a][:, None] - position[:, a][jj] for a in range(3)]
+    if spec.period:
+        d[0] = d[0] - spec.period * jnp.round(d[0] / spec.period)
+    keep = (j < n) & (d[0] * d[0] + d[1] * d[1] + d[2] * d[2] < cutoff_sq)
+    keep &= j != jnp.arange(n, dtype=jnp.int32)[:, None]
+    if spec.groups:
+        g = jnp.asarray(np.asarray(spec.groups, np.int32))
+        keep &= ~((g[:, None] >= 0) & (g[jj] == g[:, None]))
+    run = jnp.cumsum(keep.astype(jnp.int32), axis=1)  # (N, M)
+    total = run[:, -1]
+    m = run.shape[1]
+    # slot t of row i holds the candidate at the first position where the running count is t + 1
+    want = jnp.arange(1, width + 1, dtype=jnp.int32)[None, :]
+    lo = jnp.zeros((n, width), jnp.int32)
+    hi = jnp.full((n, width), m, jnp.int32)
+    for _ in range(int(np.ceil(np.log2(m + 1)))):
+        mid = (lo + hi) // 2
+        below = jnp.take_along_axis(run, jnp.minimum(mid, m - 1), axis=1) < want
+        lo, hi = jnp.where(below, mid + 1, lo), jnp.where(below, hi, mid)
+    idx = jnp.where(want <= total[:, None], jnp.take_along_axis(j, jnp.minimum(lo, m - 1), axis=1), n)
+    return idx.astype(jnp.int32), jnp.max(occupancy), jnp.max(total)
+
+
+def _update_dense(spec: NeighbourSpec, position, nbrs, **kwargs):
+    """jax-md's ``update`` (the same error bits) with :func:`rebuild_dense` as the rebuild, and
+    one change to its trigger: the list is rebuilt once a particle that is *not parked* has moved
+    skin / 2 since the last build. A slot parked by ``search_positions`` (an inactive one: at least
+    three box lengths out along the parking axis, ``park_positions``) never triggers: the pair
+    stage drops every pair with an inactive partner (``forces.pair_valid_mask``), so its stale
+    entries cost one masked lane each until the next rebuild. Why: a device sieves, and a feed
+    inserts, a sphere every few steps, and each jump to or from the park rebuilt the whole list
+    (every 7 steps in the slice, where a rebuild costs five force evaluations). A slot that
+    becomes active jumps from its park into the box and so still triggers: the list's rows are
+    complete for every pair of active particles at every step."""
+    displacement = spec.displacement()
+    threshold_sq = (spec.skin / jnp.float32(2)) ** 2
+    axis = 1 if spec.period else 0
+    park_from = 2.0 * float(spec.box[axis])
+
+    def rebuild(arg):
+        pos, err = arg
+        idx, cell_max, row_max = rebuild_dense(spec, pos, nbrs.cell_list_capacity, nbrs.max_occupancy)
+        err = err.update(partition.PEC.CELL_LIST_OVERFLOW, cell_max > nbrs.cell_list_capacity)
+        err = err.update(partition.PEC.NEIGHBOR_LIST_OVERFLOW, row_max > nbrs.max_occupancy)
+        return nbrs.set(idx=idx, reference_position=pos, error=err)
+
+    moved = jax.vmap(lambda a, b: space.square_distance(displacement(a, b)))(position, nbrs.reference_position)
+    moved = jnp.where(position[:, axis] < park_from, moved, 0.0)
+    return lax.cond(jnp.any(moved > threshold_sq), rebuild, lambda _: nbrs, (position, nbrs.error))
 
 
 def search_positions(pos, active, lo, park):

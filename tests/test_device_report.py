@@ -10,7 +10,8 @@ from jaxdem.device import report
 
 def _rec(a, b, c, plan, s, g1, g2=3.0, v=0.01):
     return {"name": f"r{a}{b}{c}{plan}{s}", "config": "slice-closed",
-            "design": {"speed_rpm": a, "gap_mm": b, "angle_deg": c, "plan": plan, "flesh_strength_Pa": s},
+            "design": {"speed_rpm": a, "gap_mm": b, "angle_deg": c, "plan": plan, "flesh_strength_Pa": s,
+                       "time_s": 1.0},
             "G1_product": g1, "G1_outlet": None, "G2_product": g2, "G2_product_smooth": g2, "axial_speed_m_s": v,
             "juice_kg": {"flesh": 0.1}, "fed_kg": {"flesh": 0.2}, "bonds_total": 100,
             "series": {"time": [0.0, 1.0], "juice_flesh_kg": [0.0, 0.1], "broken_bonds": [0, 50]},
@@ -80,3 +81,22 @@ def test_variants_group_by_model_and_the_readme_block_is_regenerated_in_place():
     assert once == report.render_readme(once, recs) and "old" not in once and once.endswith("tail\n")
     assert "| slice-closed | Table 3 | none | - | 5e+03 | 3 | 5.00 ± 1.00 |" in once
     assert "Lowest centre G1 among the variants: 5.00 %" in once and "below 10 %" in once
+
+
+def test_provisional_model_takes_the_pulp_variant_and_the_sweeps_follow_it():
+    def pulp(r, drain=0.01068):
+        return dict(r, name=r["name"] + "pulp", design=dict(r["design"], pulp_cohesion=0.0, pulp_drain_m=drain))
+    base = [_rec(110, 3, 5, p, 5e3, 60.0 + p) for p in range(3)] + [_rec(70, 3, 5, 0, 5e3, 50.0)]
+    drained = [pulp(_rec(110, 3, 5, p, 5e3, g)) for p, g in enumerate((6.0, 4.0, 5.5))]
+    drained += [pulp(_rec(a, 3, 5, p, 5e3, g)) for a, g0 in ((70, 12.0), (150, 2.0)) for p, g in
+                enumerate((g0, g0 + 0.5, g0 - 0.5))]
+    shallow = [pulp(_rec(110, 3, 5, 0, 5e3, 30.0), drain=0.00356)]
+    m = report.provisional_model(base + drained + shallow)
+    assert (m["strength_Pa"], m["pulp_cohesion"], m["pulp_drain_m"], m["plans"]) == (5e3, 0.0, 0.01068, 3)
+    assert m["G1_product_mean"] == pytest.approx((6.0 + 4.0 + 5.5) / 3) and m["models_measured"] == 3
+    sec = report.sections(base + drained + shallow)
+    j = next(s for s in sec["sweeps"] if s["factor"] == "speed" and s["key"] == "G1")
+    assert j["delta"] == pytest.approx(2.0 - 12.0) and j["resolved"]  # the drained runs, not the base's 50 %
+    assert "draining from 10.7 mm" in report.markdown(base + drained + shallow)
+    t05 = dict(drained[0], name="short", design=dict(drained[0]["design"], time_s=0.5, plan=7))
+    assert report.provisional_model([t05]) is None  # only 1 s runs of the production model count

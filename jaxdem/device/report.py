@@ -96,6 +96,46 @@ def provisional_strength(records) -> float | None:
     return min(by, key=lambda s: abs(np.mean(by[s]) - TARGET_G1))
 
 
+def _model(r):
+    """(strength, pulp cohesion, pulp drain) of a run: the parameters a calibration may set."""
+    d = r["design"]
+    return (_strength(r), d.get("pulp_cohesion"), d.get("pulp_drain_m"))
+
+
+def _production(r):
+    """A 1 s run of the production model's geometry and protocol with Table 3's cohesion (any
+    strength, pulp cohesion and drain)."""
+    from .separator import PRODUCTION
+    return (r.get("config") == PRODUCTION.name and r["design"].get("cohesion_scale") is None
+            and r["design"].get("time_s") == 1.0)
+
+
+def provisional_model(records) -> dict | None:
+    """The centre model (strength, pulp cohesion, drain; ``_production`` runs) whose mean G1
+    (product basis) is closest to 5 %: the sweeps are run with it. Provisional: chosen among
+    the models measured at one condition, not calibrated."""
+    by = {}
+    for r in records:
+        if _production(r) and _design(r) == CENTRE and r.get("G1_product") is not None:
+            by.setdefault(_model(r), []).append(r["G1_product"])
+    if not by:
+        return None
+    key = min(by, key=lambda k: (abs(np.mean(by[k]) - TARGET_G1), -len(by[k])))
+    m, sd, n = _stats(by[key])
+    return {"strength_Pa": key[0], "pulp_cohesion": key[1], "pulp_drain_m": key[2], "G1_product_mean": m,
+            "G1_product_sd": sd, "plans": n, "models_measured": len(by)}
+
+
+def model_label(m: dict) -> str:
+    """``sigma_c 5e+03 Pa, cohesionless pulp draining from 10.68 mm`` for a ``provisional_model``."""
+    out = f"sigma_c {m['strength_Pa']:.3g} Pa"
+    if m["pulp_cohesion"] is not None:
+        out += f", pulp x{m['pulp_cohesion']:g} cohesion"
+        if m["pulp_drain_m"] is not None:
+            out += f" draining from {1e3 * m['pulp_drain_m']:.3g} mm"
+    return out
+
+
 def _variant(r):
     d = r["design"]
     return (r.get("config"), d.get("cohesion_scale"), d.get("pulp_cohesion"), _strength(r), d.get("pulp_drain_m"))
@@ -176,7 +216,9 @@ def sections(records) -> dict:
     for r in centre:
         scan.setdefault(_strength(r), []).append(r)
     s_prov = provisional_strength(records)
-    out = {"paper": paper_centre(), "provisional_strength_Pa": s_prov, "scan": [], "sweeps": []}
+    model = provisional_model(records)
+    out = {"paper": paper_centre(), "provisional_strength_Pa": s_prov, "provisional_model": model, "scan": [],
+           "sweeps": []}
     for s in sorted(scan):
         rs = scan[s]
         row = {"strength_Pa": s, "plans": [r["design"]["plan"] for r in rs]}
@@ -189,8 +231,9 @@ def sections(records) -> dict:
         row["wall_s"] = _stats([r["performance"]["wall_s"] for r in rs])[0]
         row["particle_steps_per_s"] = _stats([r["performance"]["particle_steps_per_s"] for r in rs])[0]
         out["scan"].append(row)
-    if s_prov is not None:
-        at = [r for r in records if _strength(r) == s_prov and _baseline(r)]
+    if model is not None:
+        key = (model["strength_Pa"], model["pulp_cohesion"], model["pulp_drain_m"])
+        at = [r for r in records if _production(r) and _model(r) == key]
         res = {}
         for r in at:
             a, b, c = _design(r)
@@ -272,23 +315,33 @@ def markdown(records, figures: dict | None = None) -> str:
     s_prov = sec["provisional_strength_Pa"]
     if s_prov is not None:
         row = next(r for r in sec["scan"] if r["strength_Pa"] == s_prov)
-        g1 = row["G1_product"]["mean"]
-        lines += ["", f"Closest to G1 = {TARGET_G1:g} % among the strengths measured: {s_prov:.3g} Pa (G1 "
-                      f"{_fmt(g1)} %). **Provisional**: chosen from {len(sec['scan'])} measured strengths at one "
-                      f"condition, not calibrated (the calibration issue does that on the centre and predicts the rest)."]
-        spans = min(r["G1_product"]["mean"] for r in sec["scan"] if r["G1_product"]["mean"] is not None)
-        lines.append(f"Lowest centre G1 measured: {_fmt(spans)} % ({'below' if spans < 10 else 'not below'} 10 %).")
-        v = row["axial_speed_m_s"]["mean"]
+        lines += ["", f"Without pulp, closest to G1 = {TARGET_G1:g} % among the strengths measured: {s_prov:.3g} Pa "
+                      f"(G1 {_fmt(row['G1_product']['mean'])} %)."]
+    model = sec.get("provisional_model")
+    if model is not None:
+        lines += ["", f"Closest to G1 = {TARGET_G1:g} % among the {model['models_measured']} centre models measured "
+                      f"(strength, pulp, drain; table of variants below): {model_label(model)}, G1 "
+                      f"{_fmt(model['G1_product_mean'])} %"
+                      f"{'' if model['G1_product_sd'] is None else ' ± ' + _fmt(model['G1_product_sd'])} "
+                      f"({model['plans']} plan{'s' if model['plans'] != 1 else ''}). **Provisional**: chosen at one "
+                      f"condition among the models measured, not calibrated (the calibration issue does that on the "
+                      f"centre and predicts the rest); the sweeps below use it."]
+        from .separator import PRODUCTION
+        lo = min(v["G1_product"][0] for v in sec["variants"] if v["G1_product"][0] is not None
+                 and v["config"] == PRODUCTION.name and v["cohesion_scale"] is None)
+        lines.append(f"Lowest centre G1 of the production geometry: {_fmt(lo)} % "
+                     f"({'below' if lo < 10 else 'not below'} 10 %).")
+        v = _stats([a["axial_speed_m_s"] for a in sec.get("axial", []) if a["angle"] == CENTRE[2]])[0]
         if v is not None and v > 0:
             lines.append(f"At the bed's axial speed {_fmt(v, 4)} m/s the machine's 0.850 m path takes "
                          f"{_fmt(0.850 / v, 1)} s, against the paper's 1 s of simulated time.")
     if sec.get("axial"):
-        lines += ["", "## The bed's axial speed against C (provisional strength)", "", "| C (deg) | plan | axial speed (m/s) |",
+        lines += ["", "## The bed's axial speed against C (provisional model)", "", "| C (deg) | plan | axial speed (m/s) |",
                   "|---|---|---|"]
         lines += [f"| {a['angle']:g} | {a['plan']} | {_fmt(a['axial_speed_m_s'], 4)} |"
                   for a in sorted(sec["axial"], key=lambda a: (a["angle"], a["plan"]))]
     if sec["sweeps"]:
-        lines += ["", "## One-factor sweeps at the provisional strength (product basis)", "",
+        lines += ["", "## One-factor sweeps with the provisional model (product basis)", "",
                   "| factor | outcome | change low -> high | verdict |", "|---|---|---|---|"]
         for j in sec["sweeps"]:
             lines.append(f"| {j['factor']} | {j['key']} | {_fmt(j.get('delta'))} | {j.get('verdict', '')} |")

@@ -1,0 +1,92 @@
+"""``neighbours.rebuild_dense`` against jax-md's own Dense cell-list rebuild, slot for slot, and
+the parked-slot trigger rule of ``neighbours._update_dense``.
+
+Cases: free and x-periodic boxes, with and without rigid-body groups, float32 and float64,
+inactive slots parked, and capacities too small (the overflow bits must be jax-md's).
+"""
+import jax
+
+jax.config.update("jax_enable_x64", True)  # as the other engine tests; float32 cases pass their dtype
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxdem.neighbours import NeighbourSpec, rebuild_dense, search_positions
+
+
+def _case(n, periodic, grouped, dtype, seed=0, parked=0):
+    rng = np.random.default_rng(seed)
+    box = np.array([0.0314, 0.12, 0.12]) if periodic else np.array([0.06, 0.06, 0.06])
+    groups = tuple(int(g) for g in (np.arange(n) // 7 - 1)) if grouped else ()
+    spec = NeighbourSpec(lo=(0.0, 0.0, 0.0), hi=tuple(box), cutoff=0.0048, skin=0.0012,
+                         period=float(box[0]) if periodic else 0.0, groups=groups)
+    pos = rng.random((n, 3)) * box
+    pos[:, 1:] = 0.5 * box[1:] + (rng.random((n, 2)) - 0.5) * 0.04  # a dense band: full cells
+    if periodic:
+        pos[:, 0] += rng.integers(-2, 3, n) * box[0]  # unwrapped x, as the engine keeps it
+    active = np.ones(n, bool)
+    active[:parked] = False
+    park = jnp.asarray(spec.park_positions(n), dtype)
+    return spec, jnp.asarray(pos, dtype), jnp.asarray(active), park, rng
+
+
+def _jaxmd_update(spec, nbrs, pos):
+    """The same list state rebuilt by jax-md's own update (its closure, our capacities)."""
+    jm = spec.make().allocate(pos)
+    return jax.jit(lambda p, nb: nb.update(p))(pos, nbrs.set(update_fn=jm.update_fn))
+
+
+@pytest.mark.parametrize("periodic,grouped,x64", [(False, False, False), (True, False, False),
+                                                  (True, True, False), (True, True, True)])
+def test_rebuild_is_jaxmd_slot_for_slot(periodic, grouped, x64):
+    dtype = jnp.float64 if x64 else jnp.float32
+    spec, pos, active, park, rng = _case(1200, periodic, grouped, dtype, parked=40)
+    q = search_positions(pos, active, jnp.zeros(3, dtype), park)
+    nbrs = spec.allocator()(q)
+    moved = q + jnp.asarray(rng.normal(size=q.shape) * 1e-3, dtype) * active[:, None]
+    ours = jax.jit(lambda p, nb: nb.update(p))(moved, nbrs)
+    theirs = _jaxmd_update(spec, nbrs, moved)
+    assert int(ours.error.code) == int(theirs.error.code) == 0
+    assert ours.idx.shape == theirs.idx.shape
+    np.testing.assert_array_equal(np.asarray(ours.idx), np.asarray(theirs.idx))
+    assert (np.asarray(ours.idx) < 1200).sum() > 5 * 1200  # the rows are not empty
+
+
+@pytest.mark.parametrize("which", ["cell", "row"])
+def test_overflow_bits_are_jaxmds(which):
+    spec, pos, active, park, rng = _case(1200, True, False, jnp.float32)
+    nbrs = spec.allocator()(pos)
+    if which == "cell":
+        small = nbrs.set(cell_list_capacity=nbrs.cell_list_capacity // 3)
+    else:
+        k = nbrs.max_occupancy // 3
+        small = nbrs.set(max_occupancy=k, idx=nbrs.idx[:, :k])
+    moved = pos + 2e-3
+    ours = jax.jit(lambda p, nb: nb.update(p))(moved, small)
+    theirs = _jaxmd_update(spec, small, moved)
+    assert int(ours.error.code) == int(theirs.error.code) != 0
+    assert bool(ours.did_buffer_overflow)
+    if which == "row":  # a full row keeps its first K candidates, as jax-md's
+        np.testing.assert_array_equal(np.asarray(ours.idx), np.asarray(theirs.idx))
+
+
+def test_parked_slots_do_not_trigger_and_new_ones_do():
+    spec, pos, active, park, rng = _case(600, True, True, jnp.float32)
+    zero = jnp.zeros(3, jnp.float32)
+    nbrs = spec.allocator()(search_positions(pos, active, zero, park))
+    update = jax.jit(lambda p, nb: nb.update(p))
+    # slot 5 leaves (sieved): it jumps to its park, nothing else moves -> no rebuild
+    gone = active.at[5].set(False)
+    after = update(search_positions(pos, gone, zero, park), nbrs)
+    np.testing.assert_array_equal(np.asarray(after.reference_position), np.asarray(nbrs.reference_position))
+    # ... and the pairs it still sits in are harmless only because the pair stage drops them:
+    assert (np.asarray(after.idx) == 5).any()
+    # slot 5 returns (a feed inserting into a slot): it jumps out of its park -> rebuild
+    back = update(search_positions(pos, active, zero, park), after)
+    np.testing.assert_array_equal(np.asarray(back.reference_position), np.asarray(pos))
+    # a real particle moving past skin / 2 rebuilds as in jax-md
+    step = pos.at[7, 2].add(0.51 * spec.skin)
+    np.testing.assert_array_equal(np.asarray(update(step, nbrs).reference_position), np.asarray(step))
+    small = pos.at[7, 2].add(0.49 * spec.skin)
+    np.testing.assert_array_equal(np.asarray(update(small, nbrs).reference_position), np.asarray(pos))
