@@ -1,11 +1,12 @@
 """What lies against the screen over a device run, from its HDF5 snapshots.
 
     python -m experiments.screen_layer RUN.h5 [RUN.h5 ...] --config slice-closed \
-        --out experiments/results/device/checks/screen_layer.json
+        --out experiments/results/device/checks/screen_layer.json [--merge]
 
 Each run file is written by ``experiments.separator --out RUN.h5 --snapshot-every 0.05``; the
 JSON holds, per run and snapshot, the flesh and seed spheres within 0.5 mm of the screen, the
-flesh among them over a hole, and the flesh in radial bands (``jaxdem.device.io.screen_layer``).
+flesh among them over a hole, and the flesh in radial bands and the seed bed's depth (``jaxdem.device.io.screen_layer``);
+``--merge`` keeps the runs already in the file.
 """
 from __future__ import annotations
 
@@ -22,10 +23,13 @@ def main(argv=None) -> int:
     ap.add_argument("runs", nargs="+")
     ap.add_argument("--config", choices=tuple(CONFIGS), default="slice-closed")
     ap.add_argument("--out", default=None)
+    ap.add_argument("--merge", action="store_true", help="keep the other runs already in --out")
     a = ap.parse_args(argv)
     dims = CONFIGS[a.config].dims
     doc = {Path(p).stem: {"config": a.config, "snapshots": [dio.screen_layer(s, dims) for s in dio.read_snapshots(p)]}
            for p in a.runs}
+    if a.merge and a.out and Path(a.out).exists():
+        doc = {**json.loads(Path(a.out).read_text()), **doc}
     text = json.dumps(doc, indent=1, allow_nan=False)
     if a.out:
         Path(a.out).write_text(text)

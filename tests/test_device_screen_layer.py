@@ -30,6 +30,18 @@ def test_census_of_constructed_spheres():
     snap = {"time": 0.5, "pos": np.array(pos), "radius": np.array([r] * 6 + [1.78e-3]),
             "kind": np.array([1] * 6 + [0])}
     c = dio.screen_layer(snap, DIMS)
+    for q in (50, 90):  # one seed sphere 1.78 + 0.1 mm in (float rounding of the position: 1e-12)
+        assert abs(c.pop(f"seed_depth_p{q}_mm") - 1.88) < 1e-9
     assert c == {"time_s": 0.5, "flesh": 6, "seed": 1, "flesh_at_screen": 3, "seed_at_screen": 1,
                  "flesh_at_screen_over_hole": 1, "flesh_beyond_30mm": 1, "flesh_within_30mm": 5,
                  "flesh_within_10mm": 4}
+
+
+def test_seed_bed_depth_is_the_percentile_of_the_seed_centres_depth():
+    depths = np.arange(1, 11) * 1e-3  # seed centres 1..10 mm inside the screen
+    pos = [_at(0.01, 0.3 * k, 0.0, d) for k, d in enumerate(depths)]
+    snap = {"time": 0.1, "pos": np.array(pos), "radius": np.full(10, 1.78e-3), "kind": np.zeros(10, int)}
+    c = dio.screen_layer(snap, DIMS)
+    assert abs(c["seed_depth_p50_mm"] - 5.5) < 1e-9 and abs(c["seed_depth_p90_mm"] - 9.1) < 1e-9
+    none = dio.screen_layer(dict(snap, kind=np.ones(10, int)), DIMS)
+    assert none["seed_depth_p50_mm"] is None and none["seed_depth_p90_mm"] is None

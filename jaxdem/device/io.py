@@ -34,7 +34,9 @@ def screen_layer(snap: dict, dims, within: float = 0.5e-3) -> dict:
     """What lies against the screen in one snapshot (``snapshot``): spheres of each kind whose
     surface is within ``within`` (m) of the screen (rho + r >= R_s - within), the flesh spheres
     among them whose centre is over a hole (``Dimensions.hole_offset`` < d/2) and, for the flesh,
-    how many lie in radial bands (rho < R_s - 30 mm, within 30 mm, within 10 mm)."""
+    how many lie in radial bands (rho < R_s - 30 mm, within 30 mm, within 10 mm), and the depth of
+    the seed bed: the median and 90th percentile over the seed spheres of R_s - rho (mm; None
+    without seeds), the thickness juice must cross to reach the screen."""
     import jax
     import jax.numpy as jnp
     pos, r, kind = np.asarray(snap["pos"]), np.asarray(snap["radius"]), np.asarray(snap["kind"])
@@ -51,7 +53,9 @@ def screen_layer(snap: dict, dims, within: float = 0.5e-3) -> dict:
             "flesh_at_screen_over_hole": int(over.sum()),
             "flesh_beyond_30mm": int((flesh & (rho < rs - 0.03)).sum()),
             "flesh_within_30mm": int((flesh & (rho >= rs - 0.03)).sum()),
-            "flesh_within_10mm": int((flesh & (rho >= rs - 0.01)).sum())}
+            "flesh_within_10mm": int((flesh & (rho >= rs - 0.01)).sum()),
+            **{f"seed_depth_p{q}_mm": (float(np.percentile(1e3 * (rs - rho[seed]), q)) if seed.any() else None)
+               for q in (50, 90)}}
 
 
 def read_snapshots(path) -> list[dict]:
