@@ -1,16 +1,20 @@
 """Device benchmark: the production slice's step on a loaded bed, whole and per stage.
 
-    python -m experiments.bench_device [--load-time 0.4] [--timed 1000] \
-        [--out experiments/results/bench/device_slice.json]
+    python -m experiments.bench_device [--config slice-closed] [--pulp-cohesion 0 --pulp-drain 0.01068] \
+        [--load-time 0.4] [--timed 1000] [--out experiments/results/bench/device_slice.json]
 
-Builds the slice at the centre (110 r/min, 3 mm, 5 deg, plan 0, float32), runs the feed for
+Builds the slice (``--config``, default the production model) at the centre (110 r/min, 3 mm,
+5 deg, plan 0, float32), runs the feed for
 ``--load-time`` s through the production driver (the whole 0.273 kg is in by 0.4 s), runs two
 more segments through the driver (so a list that overflows on the loaded bed is reallocated as
 in production, outside the timing), then times ``--timed`` steps of the production step
 (mixture + device) in jitted segments. Stage timings (best of 20 jitted calls on the loaded
 state): forced jax-md rebuild, pair forces, wall forces, device bookkeeping; and how many of the
 timed steps rebuilt the list. Particle-steps/s count active spheres. ``error_bits`` != 0 means
-the timed part overflowed its list (its figure is then not valid).
+the timed part overflowed its list (its figure is then not valid). The same state is also
+stepped and rebuilt with jax-md's own update (its rebuild and its trigger, in which a slot
+jumping to or from its park rebuilds the list): ``rebuild_ms_jaxmd`` and ``rebuilds_jaxmd``
+against this project's (``neighbours.rebuild_dense``, parked slots not triggering).
 """
 from __future__ import annotations
 
@@ -29,6 +33,7 @@ import numpy as np
 from jaxdem.device import separator as sep_mod
 from jaxdem.forces import pair_forces, wall_forces
 from jaxdem.neighbours import search_positions
+from jaxdem.pytree import replace
 
 
 def _best(f, *args, n=20) -> float:
@@ -42,12 +47,21 @@ def _best(f, *args, n=20) -> float:
     return best
 
 
+def jaxmd_lists(sep, state):
+    """``state`` with its neighbour list updated by jax-md's own function (same capacities)."""
+    system, p = sep.system, state.particles
+    q = search_positions(p.pos, p.active, system.lo, system.park)
+    return replace(state, nbrs=state.nbrs.set(update_fn=system.neighbour.make().allocate(q).update_fn))
+
+
 def stages(sep, state) -> dict:
     system, p = sep.system, state.particles
     q = search_positions(p.pos, p.active, system.lo, system.park)
     skin = system.neighbour.skin
+    theirs = jaxmd_lists(sep, state).nbrs
     return {
         "rebuild_ms": 1e3 * _best(lambda x: state.nbrs.update(x + skin).idx, q),
+        "rebuild_ms_jaxmd": 1e3 * _best(lambda x: theirs.update(x + skin).idx, q),
         "pair_forces_ms": 1e3 * _best(lambda: pair_forces(system.pair_law, p, system.materials, state.nbrs.idx,
                                                           state.pair_hist, state.exclude, system.dt,
                                                           period=system.neighbour.period)[0]),
@@ -79,13 +93,16 @@ def timed_steps(sep, state, n: int, segment: int) -> dict:
         nxt = sep.step(system, c)
         return nxt, jnp.any(nxt.nbrs.idx != c.nbrs.idx)
 
-    s, changed = jax.block_until_ready(jax.jit(lambda s: jax.lax.scan(body, s, None, length=segment))(state))
+    scan = jax.jit(lambda s: jax.lax.scan(body, s, None, length=segment))
+    s, changed = jax.block_until_ready(scan(state))
     rebuilds = int(changed.sum())
+    s_jm, changed_jm = jax.block_until_ready(scan(jaxmd_lists(sep, state)))
     active = int(np.asarray(state.particles.active).sum())
     return {"neighbour_width": widths[-1], "widths_seen": sorted(set(widths)), "active_spheres": active,
             "steps": int(segment * len(seg_s)), "wall_s": wall, "segment_s": [float(x) for x in seg_s],
             "ms_per_step": ms, "particle_steps_per_s": active / (1e-3 * ms), "rebuilds": rebuilds,
-            "steps_per_rebuild": segment / max(rebuilds, 1), "error_bits": int(s.error), **stages(sep, state)}
+            "steps_per_rebuild": segment / max(rebuilds, 1), "error_bits": int(s.error),
+            "rebuilds_jaxmd": int(changed_jm.sum()), "rebuild_steps_counted": segment, **stages(sep, state)}
 
 
 def main(argv=None) -> int:
@@ -94,15 +111,25 @@ def main(argv=None) -> int:
     ap.add_argument("--timed", type=int, default=1000)
     ap.add_argument("--segment", type=int, default=200)
     ap.add_argument("--out", default="experiments/results/bench/device_slice.json")
+    ap.add_argument("--config", default=sep_mod.PRODUCTION.name, choices=tuple(sep_mod.CONFIGS))
+    ap.add_argument("--pulp-cohesion", type=float, default=None)
+    ap.add_argument("--pulp-drain", type=float, default=None)
     a = ap.parse_args(argv)
-    sep = sep_mod.build_separator(sep_mod.SLICE, 110.0, 3.0, 5.0, plan=0)
+    import dataclasses
+    cfg = sep_mod.CONFIGS[a.config]
+    if a.pulp_cohesion is not None:
+        cfg = dataclasses.replace(cfg, pulp_cohesion=a.pulp_cohesion, pulp_drain=a.pulp_drain)
+    sep = sep_mod.build_separator(cfg, 110.0, 3.0, 5.0, plan=0)
     t = time.perf_counter()
     state, _ = sep_mod.run(sep, machine_time=a.load_time, segment=a.segment)
     fill_s = time.perf_counter() - t
     fill_steps = int(state.step)
     runs = [timed_steps(sep, state, a.timed, a.segment)]
     print(json.dumps(runs[-1]), flush=True)
-    res = {"case": "slice, centre 110 r/min / 3 mm / 5 deg, plan 0, float32", "host": platform.node(),
+    res = {"case": f"{cfg.name}, centre 110 r/min / 3 mm / 5 deg, plan 0, float32", "host": platform.node(),
+           "pulp_cohesion": cfg.pulp_cohesion, "pulp_drain_m": cfg.pulp_drain,
+           "cpu": next((ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name")),
+                       platform.processor()),
            "cpus": os.cpu_count(), "affinity": len(os.sched_getaffinity(0)), "backend": jax.default_backend(),
            "jax": jax.__version__, "load_time_s": a.load_time, "fill": {"steps": fill_steps, "wall_s": fill_s},
            "spheres": int(state.particles.capacity), "dt_s": float(sep.system.dt),

@@ -98,5 +98,8 @@ def test_provisional_model_takes_the_pulp_variant_and_the_sweeps_follow_it():
     j = next(s for s in sec["sweeps"] if s["factor"] == "speed" and s["key"] == "G1")
     assert j["delta"] == pytest.approx(2.0 - 12.0) and j["resolved"]  # the drained runs, not the base's 50 %
     assert "draining from 10.7 mm" in report.markdown(base + drained + shallow)
+    pts = {(p["factor"], p["level"]): p for p in sec["sweep_points"]}
+    assert pts[("speed", 70.0)]["G1"] == {"mean": pytest.approx(12.0), "sd": pytest.approx(0.5), "n": 3}
+    assert pts[("gap", 1.0)]["G1"]["n"] == 0 and pts[("speed", 110.0)]["G1"]["n"] == 3
     t05 = dict(drained[0], name="short", design=dict(drained[0]["design"], time_s=0.5, plan=7))
     assert report.provisional_model([t05]) is None  # only 1 s runs of the production model count

@@ -246,6 +246,15 @@ def sections(records) -> dict:
                 out["sweeps"].append({"factor": factor, "key": key, **{k: v for k, v in j.items()
                                                                         if isinstance(v, (int, float, str, bool,
                                                                                           type(None), list))}})
+        out["sweep_points"] = []
+        for factor, levels in sweeps_mod.LEVELS.items():
+            for x in levels:
+                d = dict(sweeps_mod.CENTRE, **{factor: x})
+                row = {"factor": factor, "level": x}
+                for key in ("G1", "G2"):
+                    m, sd, n = _stats(sweeps_mod.values_at(res, d, plans, key))
+                    row[key] = {"mean": m, "sd": sd, "n": n}
+                out["sweep_points"].append(row)
         out["axial"] = [{"angle": _design(r)[2], "plan": r["design"]["plan"], "axial_speed_m_s": r.get("axial_speed_m_s")}
                         for r in at if _design(r)[:2] == CENTRE[:2]]
     base = {(_strength(r), r["design"]["plan"]): r for r in centre}
@@ -441,6 +450,29 @@ def figures(records, out_dir) -> dict:
         fig.savefig(out_dir / "flesh_passage.png", dpi=120)
         plt.close(fig)
         made["Flesh passage and bond breakage over time (Figure 12 analogue)"] = "flesh_passage.png"
+    pts = sec.get("sweep_points") or []
+    if any(p["G1"]["n"] for p in pts if (p["factor"], p["level"]) not in
+           (("speed", 110.0), ("gap", 3.0), ("angle", 5.0))):
+        fig, axs = plt.subplots(2, 3, figsize=(10, 5.5), sharey="row")
+        for col, factor in enumerate(sweeps_mod.LEVELS):
+            rows = [p for p in pts if p["factor"] == factor and p["G1"]["n"]]
+            for row, key in enumerate(("G1", "G2")):
+                x = [p["level"] for p in rows]
+                y = [p[key]["mean"] for p in rows]
+                e = [p[key]["sd"] or 0.0 for p in rows]
+                axs[row, col].errorbar(x, y, yerr=e, marker="o", capsize=3)
+                for p in rows:
+                    axs[row, col].annotate(f"n={p[key]['n']}", (p["level"], p[key]["mean"]), fontsize=7,
+                                           textcoords="offset points", xytext=(4, 4))
+                axs[row, col].set_xlabel(sweeps_mod.LABEL[factor])
+            axs[0, col].set_ylabel("G1 product (%)") if col == 0 else None
+            axs[1, col].set_ylabel("G2 (%)") if col == 0 else None
+        fig.suptitle(f"One-factor sweeps, {model_label(sec['provisional_model'])} (error bars: sd over plans)",
+                     fontsize=9)
+        fig.tight_layout()
+        fig.savefig(out_dir / "sweeps.png", dpi=120)
+        plt.close(fig)
+        made["One-factor sweeps with the provisional model (Figures 14-16 analogue)"] = "sweeps.png"
     return made
 
 
