@@ -5,7 +5,10 @@
   (``engine.run``) checks the bit after each segment, reallocates with more capacity and
   re-runs the segment from its start, so no contact is ever dropped silently.
 * The list holds, for particle i, the indices j of all particles within cutoff + skin, padded
-  with the sentinel N. jax-md rebuilds when a particle has moved more than skin / 2.
+  with the sentinel N. It is rebuilt when a particle that is not parked has moved more than
+  skin / 2 (``_update_dense``; jax-md's trigger counts parked slots too). The rebuild is
+  ``rebuild_dense``: jax-md's Dense cell-list list slot for slot (tested against it), without its
+  cell grid. jax-md still allocates (host side: the capacities).
 * Inactive slots are parked on a lattice outside the domain whose cells fold (jax-md hashes cells
   modulo the grid) onto distinct cells, so they never crowd one cell.
 * Periodic along x (``period`` > 0, the box's x length): positions are not wrapped; jax-md's
