@@ -43,6 +43,12 @@ def device_section(d: dict, others: dict | None = None) -> str:
         share = b["rebuild_ms"] / b["steps_per_rebuild"] / b["ms_per_step"]
         lines += ["", f"At K = {b['neighbour_width']} the jax-md rebuild, amortised over "
                       f"{b['steps_per_rebuild']:.1f} steps, is {100 * share:.0f} % of the step."]
+    for fname, r in rows:
+        if "rebuild_ms_jaxmd" in r:  # the same state rebuilt and stepped by jax-md's own update
+            lines += ["", f"{fname}: on the same loaded state, one rebuild takes {r['rebuild_ms']:.1f} ms "
+                          f"(`neighbours.rebuild_dense`) against {r['rebuild_ms_jaxmd']:.1f} ms (jax-md's), and over "
+                          f"{r['rebuild_steps_counted']} steps the list is rebuilt {r['rebuilds']} times (parked slots "
+                          f"not triggering) against {r['rebuilds_jaxmd']} with jax-md's trigger."]
     return "\n".join(lines)
 
 

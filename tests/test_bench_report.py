@@ -23,3 +23,12 @@ def test_generated_section_comes_from_the_json_and_is_idempotent(tmp_path):
     assert "| device_slice_old.json |" in once and "132.0" in once
     assert "is 68 % of the step" in once  # 92 / 7 / 19.4
     assert bench_report.render(once, tmp_path) == once
+
+
+def test_the_rebuild_comparison_is_printed_when_the_json_has_it(tmp_path):
+    d = _bench(10.0, 60.0)
+    d["runs"][0].update(rebuild_ms_jaxmd=90.0, rebuilds=5, rebuilds_jaxmd=27, rebuild_steps_counted=200)
+    (tmp_path / "device_slice.json").write_text(json.dumps(d))
+    once = bench_report.render("# B\n", tmp_path)
+    assert ("one rebuild takes 60.0 ms (`neighbours.rebuild_dense`) against 90.0 ms (jax-md's), and over 200 "
+            "steps the list is rebuilt 5 times (parked slots not triggering) against 27") in once
