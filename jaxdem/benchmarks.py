@@ -43,6 +43,9 @@ def device_section(d: dict, others: dict | None = None) -> str:
         share = b["rebuild_ms"] / b["steps_per_rebuild"] / b["ms_per_step"]
         lines += ["", f"At K = {b['neighbour_width']} the jax-md rebuild, amortised over "
                       f"{b['steps_per_rebuild']:.1f} steps, is {100 * share:.0f} % of the step."]
+    for name, o in sorted((others or {}).items()):
+        lines += ["", f"{name}: {o['case']}; {o.get('cpu', 'CPU not recorded')}, {o['affinity']} of {o['cpus']} cores"
+                      f"{'; ' + o['note'] if o.get('note') else ''}."]
     for fname, r in rows:
         if "rebuild_ms_jaxmd" in r:  # the same state rebuilt and stepped by jax-md's own update
             lines += ["", f"{fname}: on the same loaded state, one rebuild takes {r['rebuild_ms']:.1f} ms "
