@@ -85,12 +85,18 @@ def _stats(vals):
     return float(np.mean(v)), (float(np.std(v, ddof=1)) if len(v) > 1 else None), len(v)
 
 
-def provisional_strength(records) -> float | None:
-    """The measured strength whose mean centre G1 (product basis) is closest to 5 % (provisional)."""
+def _centre_g1(records, keep, key) -> dict:
+    """``{key(r): [G1 product, ...]}`` over the centre records ``keep`` accepts."""
     by = {}
     for r in records:
-        if _baseline(r) and _design(r) == CENTRE and r.get("G1_product") is not None:
-            by.setdefault(_strength(r), []).append(r["G1_product"])
+        if keep(r) and _design(r) == CENTRE and r.get("G1_product") is not None:
+            by.setdefault(key(r), []).append(r["G1_product"])
+    return by
+
+
+def provisional_strength(records) -> float | None:
+    """The measured strength whose mean centre G1 (product basis) is closest to 5 % (provisional)."""
+    by = _centre_g1(records, _baseline, _strength)
     if not by:
         return None
     return min(by, key=lambda s: abs(np.mean(by[s]) - TARGET_G1))
@@ -114,10 +120,7 @@ def provisional_model(records) -> dict | None:
     """The centre model (strength, pulp cohesion, drain; ``_production`` runs) whose mean G1
     (product basis) is closest to 5 %: the sweeps are run with it. Provisional: chosen among
     the models measured at one condition, not calibrated."""
-    by = {}
-    for r in records:
-        if _production(r) and _design(r) == CENTRE and r.get("G1_product") is not None:
-            by.setdefault(_model(r), []).append(r["G1_product"])
+    by = _centre_g1(records, _production, _model)
     if not by:
         return None
     key = min(by, key=lambda k: (abs(np.mean(by[k]) - TARGET_G1), -len(by[k])))
