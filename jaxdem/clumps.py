@@ -183,10 +183,17 @@ def ellipsoid_mass_properties(semi_axes, density: float):
 
 def principal_frame(inertia_tensor):
     """Principal moments (3,) ascending and the rotation (3, 3) whose columns are the principal
-    axes (det = +1)."""
+    axes (det = +1).
+
+    An eigenvector's sign is arbitrary and LAPACK kernels (chosen per CPU) pick it differently,
+    so the frame is made canonical: the largest-magnitude component of the first two axes is
+    positive and the third is their cross product. Equal moments leave the frame inside their
+    eigenspace as arbitrary as any frame is for such a body."""
     w, v = np.linalg.eigh(np.asarray(inertia_tensor, float))
-    if np.linalg.det(v) < 0:
-        v[:, 2] = -v[:, 2]
+    for k in range(2):
+        if v[np.argmax(np.abs(v[:, k])), k] < 0:
+            v[:, k] = -v[:, k]
+    v[:, 2] = np.cross(v[:, 0], v[:, 1])
     return w, v
 
 

@@ -3,6 +3,9 @@ resting and fragments when dropped hard; the mixture factory's masses, overlaps,
 and its feeding at a mass rate."""
 import dataclasses
 import hashlib
+import json
+import pathlib
+import sys
 
 import jax
 
@@ -241,24 +244,45 @@ def test_feeding_at_a_mass_rate():
 
 # ---------------------------------------------------------------- the factory's output is pinned
 
-def _digest(mix) -> str:
-    """sha256 (first 16 hex digits) of every array the factory returns: dtypes, shapes, integers
-    and booleans bit for bit, floats to 12 significant digits (float64) or 6 (float32). numpy's
-    SIMD trigonometry differs in the last bit between CPUs (AVX-512 or not), so whole bytes
-    would pin the machine, not the plan; a reordered or changed random draw moves values by
-    far more than 1e-6."""
-    h = hashlib.sha256()
+FINGERPRINTS = pathlib.Path(__file__).parent / "data" / "factory_fingerprints.json"
+#: Tolerance of a float array's projections, relative to its norm |a|_2: float64 arrays differ
+#: between CPUs in the last bits (numpy's SIMD trigonometry, LAPACK kernels: ~1e-16 |a|_2 here),
+#: float32 arrays by one rounding of those; one value moved by 1e-6 of itself, or a reordered or
+#: changed random draw, moves them by far more.
+FINGERPRINT_RTOL = {"float64": 1e-10, "float32": 1e-6}
+
+
+def _fingerprint(mix) -> list:
+    """One entry per array the factory returns: dtype, shape and, for integers and booleans, the
+    sha256 of the bytes (bit for bit); for floats three projections (sum a, w1 . a, w2 . a) with
+    fixed weights from numpy's PCG64 (platform-independent) and the scale |a|_2."""
     parts = (mix.particles, mix.bonds, mix.bond_state, mix.clumps, mix.clump_state, mix.insert, mix.insert_state)
+    out = []
     for leaf in jax.tree_util.tree_leaves(parts) + [mix.piece, mix.piece_kind, mix.piece_mass, mix.cell,
                                                      np.asarray([mix.n_cells, mix.exclusion_width])]:
         a = np.ascontiguousarray(np.asarray(leaf))
-        h.update(str((a.dtype, a.shape)).encode())
+        entry = {"dtype": str(a.dtype), "shape": list(a.shape)}
         if np.issubdtype(a.dtype, np.floating):
-            fmt = "%.11e" if a.dtype == np.float64 else "%.5e"
-            h.update(" ".join(np.char.mod(fmt, a.ravel() + 0.0)).encode())  # + 0.0: -0.0 prints as 0
+            x = a.astype(np.float64).ravel()
+            w = np.random.default_rng(1).uniform(-1.0, 1.0, (2, x.size))
+            entry["projections"] = [float(x.sum()), float(w[0] @ x), float(w[1] @ x)]
+            entry["scale"] = float(np.sqrt(x @ x))
         else:
-            h.update(a.tobytes())
-    return h.hexdigest()[:16]
+            entry["sha256"] = hashlib.sha256(a.tobytes()).hexdigest()[:16]
+        out.append(entry)
+    return out
+
+
+def _assert_same_fingerprint(got: list, ref: list):
+    assert len(got) == len(ref), "the factory returns a different number of arrays"
+    for k, (g, r) in enumerate(zip(got, ref)):
+        assert (g["dtype"], g["shape"]) == (r["dtype"], r["shape"]), f"array {k}"
+        if "sha256" in r:
+            assert g["sha256"] == r["sha256"], f"array {k} ({r['dtype']} {r['shape']}) changed"
+        else:
+            tol = FINGERPRINT_RTOL[r["dtype"]] * r["scale"]
+            err = float(np.abs(np.subtract(g["projections"], r["projections"])).max())
+            assert err <= tol, f"array {k} ({r['dtype']} {r['shape']}): projections differ by {err:.3g} > {tol:.3g}"
 
 
 def _recorded_seed():
@@ -281,24 +305,48 @@ PINNED_CASES = {
     "rate_f32": dict(total_mass=0.08, seed_fraction=0.3, region=((-0.03, -0.03, 0.1), (0.03, 0.03, 0.12)),
                      rate=2.0, velocity=(0.5, 0.0, -1.0), extra_capacity=3, dtype=jnp.float32),
 }
-# The digests were first recorded bit for bit from the factory before it was split into pieces,
-# and the split factory matched them; they were re-recorded (2026-12-16, commit f100f5b) with
-# floats to 12 / 6 significant digits (``_digest``) when a CPU without AVX-512 changed last bits.
-PINNED = {
-    ("at_once", 0): "975d19e1c5bc593a", ("at_once", 7): "3dfc163997b926c6",
-    ("aligned_spare", 0): "a9276d678d25c01a", ("aligned_spare", 7): "60cda3981db0d6c4",
-    ("rate_rigid", 0): "88ef772c7e85c88f", ("rate_rigid", 7): "4c3b84944c7b484c",
-    ("rate_f32", 0): "42da32671b8cd0e0", ("rate_f32", 7): "3cd31ca65a4b6bc5",
-}
+# Recorded from the factory (2026-12-17) once the principal frame was made canonical. Earlier pins
+# were hashes of rounded values, which another CPU's last bits crossed at a rounding boundary.
+# Regenerate with ``python tests/test_bodies_factory.py --record`` only when the plan is meant to
+# change.
+PINNED = sorted((case, plan) for case in PINNED_CASES for plan in (0, 7))
 
 
-@pytest.mark.parametrize("case,plan", sorted(PINNED))
-def test_factory_output_is_bit_identical_to_the_recorded_plan(case, plan):
+def _recorded():
+    return json.loads(FINGERPRINTS.read_text())
+
+
+@pytest.mark.parametrize("case,plan", PINNED)
+def test_factory_output_matches_the_recorded_plan(case, plan):
     mix = factory.mixture(MATS, **PINNED_CASES[case], plan=plan, seed_body=_recorded_seed())
-    assert _digest(mix) == PINNED[(case, plan)]
+    _assert_same_fingerprint(_fingerprint(mix), _recorded()[f"{case}/{plan}"])
+
+
+def test_fingerprint_catches_a_changed_draw():
+    """The comparison can fail: another plan, or one coordinate moved by 1e-6 of itself, is caught."""
+    ref = _recorded()["rate_rigid/0"]
+    other = factory.mixture(MATS, **PINNED_CASES["rate_rigid"], plan=1, seed_body=_recorded_seed())
+    with pytest.raises(AssertionError):
+        _assert_same_fingerprint(_fingerprint(other), ref)
+    mix = factory.mixture(MATS, **PINNED_CASES["at_once"], plan=0, seed_body=_recorded_seed())
+    pos = np.asarray(mix.particles.pos).copy()
+    # last-bit noise on every coordinate (what another CPU gives) passes ...
+    noisy = pos * (1.0 + 4e-16 * np.random.default_rng(2).uniform(-1.0, 1.0, pos.shape))
+    _assert_same_fingerprint(_fingerprint(dataclasses.replace(
+        mix, particles=replace(mix.particles, pos=jnp.asarray(noisy)))), _recorded()["at_once/0"])
+    # ... one coordinate moved by 1e-6 of itself does not
+    pos[5, 0] *= 1.0 + 1e-6
+    moved = dataclasses.replace(mix, particles=replace(mix.particles, pos=jnp.asarray(pos)))
+    with pytest.raises(AssertionError, match="projections differ"):
+        _assert_same_fingerprint(_fingerprint(moved), _recorded()["at_once/0"])
 
 
 def test_former_seed_keyword_is_gone():
     """The random plan is ``plan=``; ``seed`` (the melon seed elsewhere) is not a keyword."""
     with pytest.raises(TypeError, match="seed"):
         factory.mixture(MATS, **PINNED_CASES["rate_f32"], seed=7, seed_body=_recorded_seed())
+
+
+if __name__ == "__main__" and "--record" in sys.argv:
+    FINGERPRINTS.write_text(json.dumps({f"{case}/{plan}": _fingerprint(factory.mixture(
+        MATS, **PINNED_CASES[case], plan=plan, seed_body=_recorded_seed())) for case, plan in PINNED}, indent=1) + "\n")

@@ -172,3 +172,23 @@ def test_make_clumps_rejects_bad_input():
         clumps.make_clumps([0], np.zeros((1, 3)), [1.0], [[1, 1, 1]], [[0, 0, 0]], [[1, 1, 0, 0]])
     with pytest.raises(ConfigError, match="mass"):
         clumps.make_clumps([0], np.zeros((1, 3)), [-1.0], [[1, 1, 1]], [[0, 0, 0]], [[1, 0, 0, 0]])
+
+
+def test_principal_frame_is_canonical_and_reconstructs_the_tensor():
+    """Columns are orthonormal principal axes (R diag(I) R^T = tensor to 1e-12, det R = +1) whose
+    sign does not depend on the LAPACK kernel: the largest component of the first two axes is
+    positive, so flipping an input axis's sign cannot change the frame."""
+    rng = np.random.default_rng(3)
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    tensor = q @ np.diag([1.0, 2.0, 3.5]) @ q.T
+    w, v = clumps.principal_frame(tensor)
+    np.testing.assert_allclose(w, [1.0, 2.0, 3.5], rtol=1e-12)
+    np.testing.assert_allclose(v @ np.diag(w) @ v.T, tensor, atol=1e-12)
+    assert np.linalg.det(v) == pytest.approx(1.0, abs=1e-12)
+    for k in range(2):
+        assert v[np.argmax(np.abs(v[:, k])), k] > 0
+    # the same body seen with one axis reflected: the principal axes are the same lines, so the
+    # canonical frame is the same matrix
+    flip = np.diag([1.0, 1.0, -1.0])
+    tensor_flipped = (q @ flip) @ np.diag([1.0, 2.0, 3.5]) @ (q @ flip).T
+    np.testing.assert_allclose(clumps.principal_frame(tensor_flipped)[1], v, atol=1e-12)
