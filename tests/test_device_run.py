@@ -176,3 +176,43 @@ def test_sign_of_dG1_dB_matches_finite_differences(patch):
     assert abs(fd) > 1e-6 and abs(ad) > 1e-6
     assert np.sign(ad) == np.sign(fd)
     assert 0.5 < ad / fd < 2.0
+
+
+def test_g2_rescored_from_seed_loads_equals_the_run_at_that_scale(fed_run):
+    """The per-seed load sums a record carries give the run's own G2 at any scale F0. The seeds of
+    this short run have not touched steel yet, so every sphere is given closed events (random
+    sums of F^m, 0-2 N^m per sphere); rescored at F0 = 2 N (some seeds scratched, not all) they
+    equal ``outcomes`` of a system whose scale is 2 N: hard on both bases and smooth to 1e-12
+    (float64) on the product basis (the outlet's smooth G2 also weighs seeds still inside by
+    their soft arrival, which a record of final loads does not carry)."""
+    from jaxdem import modules
+    from jaxdem.device import separator as sep_mod
+    from jaxdem.device.outcomes import g2_at_scale, seed_loads
+    sep, state, _ = fed_run
+    ds = sep_mod.device_state(sep.system, state)
+    closed = jnp.asarray(np.random.default_rng(5).uniform(0.0, 2.0, ds.damage.closed.shape), F64)
+    state = modules.with_state(sep.system, state, sep_mod.MODULE,
+                               replace(ds, damage=replace(ds.damage, closed=closed)))
+    loads = seed_loads(sep.system, state)
+    assert bool(jnp.any(loads["fed"])) and bool(jnp.any(loads["outlet"]))
+    dp = sep_mod.device_params_of(sep.system)
+    scale = 2.0
+    system = modules.with_params(sep.system, sep_mod.MODULE,
+                                 replace(dp, damage=replace(dp.damage, scale=jnp.asarray(scale, F64))))
+    ref = outcomes(system, state)
+    for basis in ("product", "outlet"):
+        got = g2_at_scale(loads, scale, basis=basis)
+        want_hard, want_smooth = float(ref[f"G2_{basis}"]), float(ref[f"G2_{basis}_smooth"])
+        if math.isnan(want_hard):
+            assert math.isnan(float(got["G2"]))
+            continue
+        assert float(got["G2"]) == pytest.approx(want_hard, rel=1e-14)  # the same seeds: only the sums differ in order
+        if basis == "product":
+            assert float(got["G2_smooth"]) == pytest.approx(want_smooth, rel=1e-12, abs=1e-12)
+    g = g2_at_scale(loads, scale)
+    assert 10.0 < float(g["G2"]) < 90.0, "the check needs a scale that scratches some seeds, not all"
+    # the smooth G2 falls as F0 rises (a stronger coat) -- the sign the calibration relies on
+    d = jax.grad(lambda f: g2_at_scale(loads, f)["G2_smooth"])(scale)
+    assert float(d) < 0
+    with pytest.raises(jaxdem.errors.ConfigError, match="basis"):
+        g2_at_scale(loads, scale, basis="juice")

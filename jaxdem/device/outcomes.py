@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import mixture as mixture_mod
+from ..errors import ConfigError
 from . import damage as damage_mod
 from .separator import OUT_EXIT, DeviceParams, DeviceState, device_params_of, device_state
 
@@ -107,6 +108,47 @@ def outcomes(system, state, soft_width=SOFT_WIDTH, g1_basis: str = "outlet") -> 
             "seed_outlet_mass": mt1, "seed_outlet_flesh_mass": m1, "seed_outlet_seed_mass": mt2,
             "scratched_seed_mass": m2, "fed_seed_mass": mf2,
             "fed_mass": jnp.sum(ds.fed_m), "juice_mass": jnp.sum(ds.juice_m), "inside_mass": jnp.sum(ds.inside_m)}
+
+
+def seed_loads(system, state) -> dict:
+    """Per seed clump b (B,): ``load_sum`` sum over its members' steel events of F_k^m (N^m, open
+    events at their peak so far), ``mass``, ``fed`` (entered the device), ``outlet`` (left by the
+    seed outlet) and the plan's draw ``u``. With these G2 follows for any scale F0 without
+    re-running (``g2_at_scale``): the loads do not depend on F0, which only scores them.
+    Empty arrays without seed clumps."""
+    dp: DeviceParams = device_params_of(system)
+    ds: DeviceState = device_state(system, state)
+    p = state.particles
+    cp = mixture_mod.clumps_params(system)
+    if cp is None or cp.count == 0:
+        z = jnp.zeros((0,), p.pos.dtype)
+        return {"load_sum": z, "mass": z, "fed": z > 0, "outlet": z > 0, "u": z}
+    nb = cp.count
+    member = cp.body < nb
+    b = jnp.where(member, cp.body, nb)
+    load = damage_mod.sphere_load_sum(dp.damage, ds.damage, state.wall_hist.max_overlap,
+                                      dp.steel_estar[p.material], p.radius)
+    seg = lambda v: jax.ops.segment_sum(jnp.where(member, v, 0), b, nb + 1)[:nb]
+    fed = seg(((ds.exit > 0) | p.active).astype(jnp.int32)) > 0
+    out = seg((ds.exit == OUT_EXIT).astype(jnp.int32)) > 0
+    return {"load_sum": seg(load), "mass": seg(p.mass), "fed": fed, "outlet": out, "u": dp.scratch_u[:nb]}
+
+
+def g2_at_scale(loads: dict, scale, modulus=damage_mod.WEIBULL_MODULUS, basis: str = "product") -> dict:
+    """G2 (hard and smooth, %) of the seeds in ``loads`` (``seed_loads``, arrays or lists) scored
+    at Weibull scale ``scale`` (N) and ``modulus``: P_b = 1 - exp(-S_b / F0^m) over the sample of
+    ``basis`` ('product': the seeds fed, as ``G2_product``; 'outlet': those at the seed outlet, as
+    ``G2_outlet``). Hard G2 equals the run's at that scale on both bases, smooth G2 on the product
+    basis (the run's smooth outlet G2 also weighs seeds still inside by their soft arrival; here
+    the outlet sample is hard). Differentiable in ``scale`` (jnp); NaN for an empty sample."""
+    if basis not in ("outlet", "product"):
+        raise ConfigError(f"basis: 'outlet' or 'product', got {basis!r}")
+    s = jnp.asarray(loads["load_sum"])
+    prob = -jnp.expm1(-s * jnp.exp(-modulus * jnp.log(jnp.asarray(scale, s.dtype))))
+    sample = jnp.asarray(loads["fed" if basis == "product" else "outlet"], bool)
+    mass = jnp.asarray(loads["mass"], s.dtype)
+    return {"G2": damage_mod.scratch_rate(prob, mass, sample, jnp.asarray(loads["u"], s.dtype)),
+            "G2_smooth": damage_mod.scratch_rate(prob, mass, sample)}
 
 
 def outcomes_numpy(system, state, **kw) -> dict:

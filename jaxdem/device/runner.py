@@ -18,8 +18,9 @@ import numpy as np
 
 from .. import mixture as mixture_mod
 from . import io as dio
-from .outcomes import outcomes_numpy
-from .separator import CONFIGS, SeparatorConfig, build_separator, perforated_area, run, whole_segment_steps
+from .outcomes import outcomes_numpy, seed_loads
+from .separator import (CONFIGS, SeparatorConfig, build_separator, device_params_of, perforated_area, run,
+                        whole_segment_steps)
 
 #: Samples of the time series kept in a run's JSON (the Figure 12 analogue).
 SERIES_SAMPLES = 200
@@ -175,6 +176,14 @@ def run_case(case: Case, config: SeparatorConfig | None = None, out: str | Path 
                       "broken_bonds": series["broken_bonds"][::k], "compression_force": series["compression_force"][::k],
                       "bond_fn_max": series["bond_fn_max"][::k], "scraper_force": series["scraper_force"][::k],
                       "axial_speed": series["axial_speed"][::k]}}
+    loads = {k: np.asarray(v) for k, v in seed_loads(sep.system, state).items()}
+    # per seed: G2 can be re-scored at any scale F0 from these (outcomes.g2_at_scale)
+    dmg = device_params_of(sep.system).damage
+    doc["seed_loads"] = {"scale_N": float(np.asarray(dmg.scale)), "modulus": float(np.asarray(dmg.modulus)),
+                         "load_sum_N_m": loads["load_sum"].astype(float).tolist(),
+                         "mass_kg": loads["mass"].astype(float).tolist(),
+                         "fed": loads["fed"].tolist(), "outlet": loads["outlet"].tolist(),
+                         "u": loads["u"].astype(float).tolist()}
     doc["feed"] = feed_record(cfg, series)
     area = perforated_area(cfg.dims)
     doc["screen_area_m2"] = area
