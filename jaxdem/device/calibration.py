@@ -1,0 +1,113 @@
+"""Calibration of the device's two free parameters at the centre point, from run records.
+
+No bench test in the paper pins down the two parameters below; they are set on one condition,
+the centre (110 r/min, 3 mm, 5 deg), against the paper's own simulation (Table 8 runs 13-17,
+model against model), and every other condition is predicted with them.
+
+* **Scratch scale F0** (``damage``): target the centre's mean G2 in Table 8. A run's seed loads
+  do not depend on F0 (damage does not act back on the motion), so the smooth G2 of a finished
+  run is an exact function of F0 (``outcomes.g2_at_scale`` over the record's ``seed_loads``) and
+  its derivative through the rollout is the derivative of that function: ``design.calibrate.newton``
+  solves mean_k G2~_k(F0) = target over the plans k, in log F0, with ``jax.grad``. Each plan is
+  also solved alone; the standard error of F0 is sd_k(F0_k) / sqrt(n). The hard G2 of each plan
+  at the calibrated F0 is reported (it is a step function of F0, so there is no secant to take
+  on it: the finish is the check that its plan mean lies within its scatter of the target).
+* **Pulp drainage depth D** (``SeparatorConfig.pulp_drain``): target the centre's mean G1 in
+  Table 8. D enters the sieve as a hard distance test, so G1 (product basis, whose smooth value
+  is the hard one) has no gradient in D: the calibration is secant steps on the plan means of
+  the hard G1 at the measured D levels (``design.calibrate.secant_step``), stopped when the step
+  is inside the standard error of D.
+
+Table 5 gives 3.90 % for the same simulation the Table 8 centre runs give 4.97 % for
+(``paper_targets`` records both; the target is Table 8's mean, with its sd).
+"""
+from __future__ import annotations
+
+import csv
+from importlib import resources
+
+import jax.numpy as jnp
+import numpy as np
+
+from design import calibrate
+from ..errors import ConfigError
+from .outcomes import g2_at_scale
+
+CENTRE = (110.0, 3.0, 5.0)
+
+
+def paper_targets() -> dict:
+    """Table 8's centre runs (13-17): G1, G2 mean and sd (percent), with Table 5's G1."""
+    d = resources.files("jaxdem") / "data"
+    with (d / "table8_box_behnken.csv").open() as f:
+        rows = [r for r in csv.DictReader(f) if float(r["A"]) == 0 and float(r["B"]) == 0 and float(r["C"]) == 0]
+    g1 = np.array([float(r["G1_impurity_pct"]) for r in rows])
+    g2 = np.array([float(r["G2_scratch_pct"]) for r in rows])
+    with (d / "measured_prototype.csv").open() as f:
+        t5 = [float(r["G1_impurity_pct"]) for r in csv.DictReader(f)
+              if r["source"] == "paper_simulation" and float(r["A_rpm"]) == 110 and float(r["B_mm"]) == 3]
+    return {"G1": float(g1.mean()), "G1_sd": float(g1.std(ddof=1)), "G2": float(g2.mean()),
+            "G2_sd": float(g2.std(ddof=1)), "runs": len(rows), "table5_G1": t5[0] if t5 else None}
+
+
+def _design(r):
+    d = r["design"]
+    return (d["speed_rpm"], d["gap_mm"], d["angle_deg"])
+
+
+def centre_runs(records, keep=lambda r: True) -> list[dict]:
+    """The centre records ``keep`` accepts, sorted by plan."""
+    return sorted((r for r in records if _design(r) == CENTRE and keep(r)), key=lambda r: r["design"]["plan"])
+
+
+def _loads(r):
+    sl = r.get("seed_loads")
+    if sl is None:
+        raise ConfigError(f"records: run {r.get('name')!r} has no seed_loads (recorded before they were kept); re-run it")
+    return {"load_sum": jnp.asarray(sl["load_sum_N_m"], jnp.float64), "mass": jnp.asarray(sl["mass_kg"], jnp.float64),
+            "fed": jnp.asarray(sl["fed"], bool), "outlet": jnp.asarray(sl["outlet"], bool),
+            "u": jnp.asarray(sl["u"], jnp.float64)}, float(sl["modulus"])
+
+
+def scratch_scale(runs, target: float, bracket=(0.05, 50.0), basis: str = "product", tol: float = 1e-6) -> dict:
+    """F0 (N) at which the plan-mean smooth G2 of ``runs`` (centre records with ``seed_loads``)
+    equals ``target`` (%), by safeguarded Newton with jax gradients (module docstring)."""
+    if len(runs) < 1:
+        raise ConfigError("runs: need at least one centre record with seed_loads")
+    loads = [_loads(r) for r in runs]
+    pooled = calibrate.newton(lambda f: jnp.mean(jnp.stack([g2_at_scale(L, f, m, basis)["G2_smooth"]
+                                                            for L, m in loads])), target, bracket, tol=tol)
+    per_plan = [calibrate.newton(lambda f, L=L, m=m: g2_at_scale(L, f, m, basis)["G2_smooth"], target, bracket,
+                                 tol=tol).x for L, m in loads]
+    se = float(np.std(per_plan, ddof=1) / np.sqrt(len(per_plan))) if len(per_plan) > 1 else None
+    hard = [float(g2_at_scale(L, pooled.x, m, basis)["G2"]) for L, m in loads]
+    smooth = [float(g2_at_scale(L, pooled.x, m, basis)["G2_smooth"]) for L, m in loads]
+    recorded = [float(r["seed_loads"]["scale_N"]) for r in runs]
+    return {"parameter": "scratch_scale_N", "value": pooled.x, "se": se, "target_pct": target, "basis": basis,
+            "plans": [r["design"]["plan"] for r in runs], "per_plan": per_plan,
+            "G2_smooth_per_plan": smooth, "G2_hard_per_plan": hard,
+            "G2_hard_mean": float(np.mean(hard)),
+            "G2_hard_sd": float(np.std(hard, ddof=1)) if len(hard) > 1 else None,
+            "recorded_scale_N": recorded,
+            "G2_at_recorded_scale": [float(r["G2_product"]) if r.get("G2_product") is not None else None for r in runs],
+            "iterations": [it._asdict() for it in pooled.history], "method": "newton, log F0, jax.grad"}
+
+
+def drain_depth(records, target: float, keep=lambda r: True) -> dict:
+    """Secant step for D (m) on the plan means of the hard G1 (product basis) of the centre
+    records ``keep`` accepts, grouped by their ``pulp_drain_m`` (module docstring)."""
+    by: dict = {}
+    for r in centre_runs(records, keep):
+        d = r["design"].get("pulp_drain_m")
+        if d is not None and r.get("G1_product") is not None:
+            by.setdefault(float(d), []).append(float(r["G1_product"]))
+    if len(by) < 2:
+        raise ConfigError(f"records: need centre runs at two or more drainage depths, got {sorted(by)}")
+    levels = [calibrate.level(d, v) for d, v in sorted(by.items())]
+    step = calibrate.secant_step(levels, target)
+    it = step.history[0]
+    return {"parameter": "pulp_drain_m", "value": step.x, "se": step.se, "target_pct": target,
+            "current": it.x, "step": it.step, "converged": step.converged,
+            "levels": [{"pulp_drain_m": L.x, "G1_mean": L.mean, "G1_se": L.se, "plans": L.n,
+                        "G1_per_plan": by[L.x]} for L in levels],
+            "slope_pct_per_m": it.slope, "method": "secant on plan means of hard G1, stop when |step| <= se(D)"}

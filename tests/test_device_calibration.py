@@ -1,0 +1,59 @@
+"""Calibration of F0 and D from centre run records: constructed records with a known answer."""
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np
+import pytest
+
+from jaxdem.device import calibration
+from jaxdem.errors import ConfigError
+
+
+def record(plan, load_sums, drain=0.01068, g1=5.0, speed=110.0):
+    n = len(load_sums)
+    u = np.random.default_rng(plan).uniform(size=n)
+    return {"name": f"p{plan}", "design": {"speed_rpm": speed, "gap_mm": 3.0, "angle_deg": 5.0, "plan": plan,
+                                           "pulp_drain_m": drain},
+            "G1_product": g1, "G2_product": 0.0,
+            "seed_loads": {"scale_N": 5.0, "modulus": 4.0, "load_sum_N_m": list(map(float, load_sums)),
+                           "mass_kg": [1e-3] * n, "fed": [True] * (n - 1) + [False], "outlet": [False] * n,
+                           "u": u.tolist()}}
+
+
+def test_paper_targets_are_table8_centre_runs():
+    t = calibration.paper_targets()
+    assert t["runs"] == 5 and t["G1"] == pytest.approx(4.97, abs=0.005) and t["G2"] == pytest.approx(3.92, abs=0.005)
+    assert t["table5_G1"] == pytest.approx(3.90)
+
+
+def test_scratch_scale_recovers_the_scale_that_made_the_target():
+    """Three plans of 60 seeds with log-normal load sums; the target is their mean smooth G2 at
+    F0 = 1.3 N (the unfed seed excluded), so the calibration must return 1.3 N to 1e-8."""
+    from jaxdem.device.outcomes import g2_at_scale
+    rng = np.random.default_rng(0)
+    runs = [record(k, np.exp(rng.normal(-1.0, 2.0, 60))) for k in range(3)]
+    loads = [calibration._loads(r)[0] for r in runs]
+    target = float(np.mean([g2_at_scale(L, 1.3)["G2_smooth"] for L in loads]))
+    assert 1.0 < target < 50.0
+    res = calibration.scratch_scale(runs, target, tol=1e-12)
+    assert res["value"] == pytest.approx(1.3, rel=1e-8)
+    assert len(res["per_plan"]) == 3 and res["se"] > 0
+    assert np.mean(res["G2_smooth_per_plan"]) == pytest.approx(target, abs=1e-10)
+    assert res["iterations"][-1]["method"] == "converged"
+    with pytest.raises(ConfigError, match="seed_loads"):
+        calibration.scratch_scale([{"name": "old", "design": runs[0]["design"]}], target)
+
+
+def test_drain_depth_secant_from_two_levels():
+    """Hard G1 linear in D (G1 = 60 - 5000 D, plan noise +-1): the secant from the two levels
+    gives the D of the target exactly."""
+    recs = [record(k, [1.0] * 3, drain=d, g1=60.0 - 5000.0 * d + e)
+            for d in (0.00712, 0.01068) for k, e in enumerate((-1.0, 0.0, 1.0))]
+    recs.append(record(9, [1.0] * 3, drain=0.01068, g1=0.0, speed=150.0))  # not the centre: ignored
+    res = calibration.drain_depth(recs, 4.97)
+    assert res["value"] == pytest.approx((60.0 - 4.97) / 5000.0, rel=1e-12)
+    assert res["current"] == 0.01068 and len(res["levels"]) == 2
+    assert res["se"] == pytest.approx((1.0 / np.sqrt(3)) / 5000.0, rel=1e-9)
+    with pytest.raises(ConfigError, match="two or more"):
+        calibration.drain_depth(recs[:3], 4.97)
