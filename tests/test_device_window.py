@@ -300,3 +300,21 @@ def test_nonfinite_gradient_names_iteration_and_window(small):
             op.minimise(bad, np.zeros(3), key=KEY, config=op.OptimiserConfig(max_iterations=3))
     finally:
         win.snapshots, win.moves = saved
+
+
+def test_screen_band_of_pulp_reaches_the_drainage_depth():
+    """The window's band uses the hard sieve's tolerance per sphere (``separator.sieve_tolerance``):
+    with a drainage depth D = 10 mm a pulp sphere 5 mm off the screen is in the band (s > 0.99)
+    where an intact flesh sphere at the same place is not (s < 0.01); without D both use the
+    sieve's tolerance."""
+    from jaxdem.device.separator import sieve_tolerance
+    from jaxdem.device.window import screen_band
+    R, tol, D, r = 0.15, 0.5e-3, 0.010, 2e-3
+    pos = jnp.asarray([[0.0, 0.0, -(R - r - 5e-3)]] * 2)
+    p = SimpleNamespace(pos=pos, radius=jnp.full(2, r), material=jnp.asarray([1, 3]))  # flesh, pulp
+    dp = SimpleNamespace(screen_radius=R, sieve_tolerance=tol, pulp_material=3, pulp_drain=D)
+    s = screen_band(dp, p, 2e-4)
+    assert float(s[0]) < 0.01 and float(s[1]) > 0.99
+    np.testing.assert_allclose(sieve_tolerance(dp, p.material), [tol, D])
+    dry = SimpleNamespace(screen_radius=R, sieve_tolerance=tol, pulp_material=3, pulp_drain=None)
+    assert float(jnp.max(screen_band(dry, p, 2e-4))) < 0.01

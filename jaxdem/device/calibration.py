@@ -84,7 +84,7 @@ def scratch_scale(runs, target: float, bracket=(0.05, 50.0), basis: str = "produ
     smooth = [float(g2_at_scale(L, pooled.x, m, basis)["G2_smooth"]) for L, m in loads]
     recorded = [float(r["seed_loads"]["scale_N"]) for r in runs]
     return {"parameter": "scratch_scale_N", "value": pooled.x, "se": se, "target_pct": target, "basis": basis,
-            "plans": [r["design"]["plan"] for r in runs], "per_plan": per_plan,
+            "runs": [r["name"] for r in runs], "plans": [r["design"]["plan"] for r in runs], "per_plan": per_plan,
             "G2_smooth_per_plan": smooth, "G2_hard_per_plan": hard,
             "G2_hard_mean": float(np.mean(hard)),
             "G2_hard_sd": float(np.std(hard, ddof=1)) if len(hard) > 1 else None,

@@ -212,6 +212,32 @@ def render_readme(doc: str, records) -> str:
     return pat.sub(lambda _: block, doc) if pat.search(doc) else doc.rstrip() + "\n\n" + block + "\n"
 
 
+def calibration_section(records, model: dict | None) -> dict:
+    """The centre calibration (``calibration``) of D on the production runs of the provisional
+    model's strength and pulp, and of F0 on the provisional model's centre runs that carry seed
+    loads; each part is None with a reason where the records do not allow it."""
+    from . import calibration as cal
+    from ..errors import ConfigError
+    targets = cal.paper_targets()
+    out = {"targets": targets, "drain": None, "scratch": None, "reasons": {}}
+    if model is None:
+        out["reasons"]["all"] = "no centre model measured"
+        return out
+    same_material = lambda r: (_production(r) and _strength(r) == model["strength_Pa"]
+                               and r["design"].get("pulp_cohesion") == model["pulp_cohesion"])
+    try:
+        out["drain"] = cal.drain_depth(records, targets["G1"], keep=same_material)
+    except ConfigError as e:
+        out["reasons"]["drain"] = str(e)
+    key = (model["strength_Pa"], model["pulp_cohesion"], model["pulp_drain_m"])
+    runs = [r for r in cal.centre_runs(records, lambda r: _production(r) and _model(r) == key) if r.get("seed_loads")]
+    if runs:
+        out["scratch"] = cal.scratch_scale(runs, targets["G2"])
+    else:
+        out["reasons"]["scratch"] = "no centre run of the provisional model carries seed_loads"
+    return out
+
+
 def sections(records) -> dict:
     """The report's tables as data (what the prose and the figures are made of)."""
     centre = [r for r in records if _design(r) == CENTRE and _baseline(r)]
@@ -271,6 +297,7 @@ def sections(records) -> dict:
                                    "G1_product": r.get("G1_product"), "G2_product": r.get("G2_product"),
                                    "baseline_G1_product": ref.get("G1_product") if ref else None,
                                    "baseline_G2_product": ref.get("G2_product") if ref else None})
+    out["calibration"] = calibration_section(records, model)
     out["variants"] = variants(records)
     out["holes"] = []
     axial = [r for r in records if r.get("config") == "slice-axial" and _design(r) == CENTRE
@@ -297,6 +324,57 @@ def sections(records) -> dict:
                                   "slice_juice_per_area_kg_m2": _stats(pa)[:2], "slice_axial_speed_m_s": _stats(sp)[:2],
                                   "slice_plans": len(peers)})
     return strict_json(out)
+
+
+def calibration_lines(cal: dict | None) -> list[str]:
+    """The report's calibration section from ``calibration_section``'s data."""
+    if cal is None:
+        return []
+    t = cal["targets"]
+    lines = ["", "## Calibration at the centre (110 r/min, 3 mm, 5 deg), model against model", "",
+             f"Targets: Table 8's centre runs ({t['runs']}): G1 {_fmt(t['G1'])} % (sd {_fmt(t['G1_sd'])}), "
+             f"G2 {_fmt(t['G2'])} % (sd {_fmt(t['G2_sd'])}). Table 5 reports {_fmt(t['table5_G1'])} % G1 for the same "
+             f"simulation, {_fmt(t['G1'] - t['table5_G1'])} points below Table 8's mean: an inconsistency in the "
+             f"paper; the target is Table 8's mean."]
+    d = cal.get("drain")
+    if d is not None:
+        lines += ["", "Pulp drainage depth D (secant on the plan means of the hard G1, product basis; D acts "
+                      "through a hard distance test, so G1 has no gradient in it):", "",
+                  "| D (mm) | plans | G1 per plan % | mean % | se |", "|---|---|---|---|---|"]
+        for L in d["levels"]:
+            lines.append(f"| {1e3 * L['pulp_drain_m']:.2f} | {L['plans']} | "
+                         f"{', '.join(_fmt(g) for g in L['G1_per_plan'])} | {_fmt(L['G1_mean'])} | {_fmt(L['G1_se'])} |")
+        se = d["se"]
+        lines += ["", f"Secant from D = {1e3 * d['current']:.2f} mm (slope {_fmt(1e-3 * d['slope_pct_per_m'])} points "
+                      f"per mm): D = {_fmt(1e3 * d['value'])} mm"
+                      f"{'' if se is None else f' ± {_fmt(1e3 * se)} mm (se of the current level carried by the slope)'}"
+                      f", a step of {_fmt(1e3 * d['step'])} mm. "
+                      + ("The step is inside the standard error of D: stop; the calibrated depth is the measured "
+                         f"level D = {1e3 * d['current']:.2f} mm." if d["converged"] else
+                         "The step exceeds the standard error of D: the next run is at the secant's D.")]
+    elif "drain" in cal["reasons"]:
+        lines += ["", f"D: not calibrated ({cal['reasons']['drain']})."]
+    f = cal.get("scratch")
+    if f is not None:
+        lines += ["", f"Scratch scale F0 (Weibull m = 4): Newton in log F0 on the plan-mean smooth G2 "
+                      f"({f['basis']} basis) with jax gradients; the seed loads do not depend on F0, so the "
+                      f"gradient through the rollout is exact from the records' seed loads.", "",
+                  "| iteration | F0 (N) | mean G2 expected % | dG2/dF0 (% per N) | step (N) | method |",
+                  "|---|---|---|---|---|---|"]
+        for it in f["iterations"]:
+            lines.append(f"| {it['iteration']} | {it['x']:.4g} | {_fmt(it['value'], 3)} | {it['slope']:.4g} | "
+                         f"{it['step']:.3g} | {it['method']} |")
+        se, n = f["se"], len(f["per_plan"])
+        lines += ["", f"F0 = {f['value']:.4g} N"
+                      f"{'' if se is None else f' ± {se:.2g} N (se over {n} plans)'}; "
+                      f"per plan {', '.join(f'{x:.4g}' for x in f['per_plan'])} N. Hard G2 at that F0 per plan "
+                      f"{', '.join(_fmt(g) for g in f['G2_hard_per_plan'])} % (mean {_fmt(f['G2_hard_mean'])} %"
+                      f"{'' if f['G2_hard_sd'] is None else ', sd ' + _fmt(f['G2_hard_sd'])}); at the recorded "
+                      f"F0 = {f['recorded_scale_N'][0]:g} N the runs gave "
+                      f"{', '.join(_fmt(g) for g in f['G2_at_recorded_scale'])} %."]
+    elif "scratch" in cal["reasons"]:
+        lines += ["", f"F0: not calibrated ({cal['reasons']['scratch']})."]
+    return lines
 
 
 def markdown(records, figures: dict | None = None) -> str:
@@ -347,6 +425,7 @@ def markdown(records, figures: dict | None = None) -> str:
         if v is not None and v > 0:
             lines.append(f"At the bed's axial speed {_fmt(v, 4)} m/s the machine's 0.850 m path takes "
                          f"{_fmt(0.850 / v, 1)} s, against the paper's 1 s of simulated time.")
+    lines += calibration_lines(sec.get("calibration"))
     if sec.get("axial"):
         lines += ["", "## The bed's axial speed against C (provisional model)", "", "| C (deg) | plan | axial speed (m/s) |",
                   "|---|---|---|"]
@@ -476,7 +555,50 @@ def figures(records, out_dir) -> dict:
         fig.savefig(out_dir / "sweeps.png", dpi=120)
         plt.close(fig)
         made["One-factor sweeps with the provisional model (Figures 14-16 analogue)"] = "sweeps.png"
+    cal = sec.get("calibration") or {}
+    if cal.get("drain") or cal.get("scratch"):
+        made["Calibration path at the centre: D by secant, F0 by Newton"] = _calibration_figure(records, sec, out_dir)
     return made
+
+
+def _calibration_figure(records, sec, out_dir) -> str:
+    import matplotlib.pyplot as plt
+    from . import calibration as cal_mod
+    from .outcomes import g2_at_scale
+    cal = sec["calibration"]
+    fig, axs = plt.subplots(1, 2, figsize=(9, 3.5))
+    d = cal.get("drain")
+    if d is not None:
+        x = [1e3 * L["pulp_drain_m"] for L in d["levels"]]
+        axs[0].errorbar(x, [L["G1_mean"] for L in d["levels"]], yerr=[L["G1_se"] or 0.0 for L in d["levels"]],
+                        marker="o", capsize=3, label="plan mean ± se")
+        for L in d["levels"]:
+            axs[0].plot([1e3 * L["pulp_drain_m"]] * L["plans"], L["G1_per_plan"], "k.", ms=4)
+        axs[0].axhline(d["target_pct"], color="k", ls="--", label=f"Table 8 centre {d['target_pct']:.2f} %")
+        xe = 1e3 * d["value"]
+        axs[0].errorbar([xe], [d["target_pct"]], xerr=[1e3 * (d["se"] or 0.0)], fmt="rs", capsize=3,
+                        label=f"secant D = {xe:.2f} mm")
+    axs[0].set_xlabel("pulp drainage depth D (mm)")
+    axs[0].set_ylabel("G1 product at the centre (%)")
+    axs[0].legend(fontsize=7)
+    f = cal.get("scratch")
+    if f is not None:
+        grid = np.geomspace(0.25 * f["value"], 4.0 * f["value"], 60)
+        for r in (q for q in records if q["name"] in f["runs"]):
+            loads, m = cal_mod._loads(r)
+            axs[1].plot(grid, [float(g2_at_scale(loads, g, m)["G2_smooth"]) for g in grid], lw=1,
+                        label=f"plan {r['design']['plan']}")
+        axs[1].axhline(f["target_pct"], color="k", ls="--", label=f"Table 8 centre {f['target_pct']:.2f} %")
+        its = f["iterations"]
+        axs[1].plot([it["x"] for it in its], [it["value"] for it in its], "r.-", label="Newton iterates (plan mean)")
+        axs[1].set_xscale("log")
+    axs[1].set_xlabel("Weibull scale F0 (N)")
+    axs[1].set_ylabel("expected G2 at the centre (%)")
+    axs[1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(Path(out_dir) / "calibration.png", dpi=120)
+    plt.close(fig)
+    return "calibration.png"
 
 
 def write(run_dir, out_dir) -> Path:

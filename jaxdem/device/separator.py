@@ -368,12 +368,17 @@ def sieve_stage(dp: DeviceParams, p, group):
     n = p.capacity
     candidate = p.active & is_flesh(dp, p.material) & (group < n) & zone
     labels = jnp.where(group < n, group, jnp.arange(n, dtype=group.dtype))
-    tolerance = dp.sieve_tolerance
-    if dp.pulp_material >= 0 and dp.pulp_drain is not None:
-        # juice of crushed flesh drains through what lies on the screen (the seed layer)
-        tolerance = jnp.where(p.material == dp.pulp_material, dp.pulp_drain, dp.sieve_tolerance)
     return fragments_mod.fragment_passes(p.pos, p.radius, labels, candidate, dims.hole_offset, dp.hole_radius,
-                                         dp.screen_radius, tolerance)
+                                         dp.screen_radius, sieve_tolerance(dp, p.material))
+
+
+def sieve_tolerance(dp: DeviceParams, material):
+    """(N,) or () how far off the screen (m) a sphere over a hole still passes: the sieve's
+    tolerance, and for pulp with a drainage depth D set (``SeparatorConfig.pulp_drain``) D --
+    the juice of crushed flesh drains through what lies on the screen (the seed layer)."""
+    if dp.pulp_material >= 0 and dp.pulp_drain is not None:
+        return jnp.where(material == dp.pulp_material, dp.pulp_drain, dp.sieve_tolerance)
+    return dp.sieve_tolerance
 
 
 def outlet_stage(dp: DeviceParams, p, x_fed, group, blocked):

@@ -39,7 +39,8 @@ r < d_hole / 2, outside the inlet opening) at the screen sliding at speed v_t ov
 perforated sheet sweeps a strip of width d_hole and so meets hole centres at the rate
 lambda = d_hole v_t / A_cell (A_cell = p p_x, the screen area per hole); one landing on the
 screen is over a hole with probability phi (the open-area fraction). Per step n, with
-    s_i = sigmoid((rho_i + r_i - (R_s - tol)) / w_s)      (at the screen: smooth band, w_s = ``band_width``)
+    s_i = sigmoid((rho_i + r_i - (R_s - tol_i)) / w_s)    (at the screen: smooth band, w_s = ``band_width``;
+          tol_i the hard sieve's tolerance, for pulp the drainage depth D: the drain band)
     f_i = prod over sphere i's live bonds b of (1 - clip(2 h_b - 1, 0, 1))   (free: 1; bonded: 0;
           continuous in the bond health h through the breakage at h = 1/2)
     v_t,i = |v_i - (v_i . e_rho) e_rho|                    (sliding speed on the screen)
@@ -146,7 +147,8 @@ from ..errors import ConfigError, SimulationError
 from ..pytree import pytree_dataclass, replace
 from . import damage as damage_mod
 from .geometry import Design, in_chute
-from .separator import SLICE, Separator, is_flesh, SeparatorConfig, device_params_of, device_state, run as run_device, set_design
+from .separator import (SLICE, Separator, SeparatorConfig, device_params_of, device_state, is_flesh, run as run_device,
+                        set_design, sieve_tolerance)
 
 __all__ = ["Protocol", "WindowConfig", "Snapshots", "DeviceWindow", "design_from_coded", "survival",
            "surrogate_responses", "window_rates", "free_factor", "screen_band", "sliding_speed", "seed_hazard",
@@ -296,10 +298,11 @@ def surrogate_responses(k, hazard_rate, seed_weight, protocol: Protocol):
 
 
 def screen_band(dp, p, width):
-    """(N,) s_i = sigmoid((rho + r - (R_s - tol)) / width): smoothly 1 at the screen (within the
-    hard sieve's tolerance), 0 away from it."""
+    """(N,) s_i = sigmoid((rho + r - (R_s - tol_i)) / width): smoothly 1 at the screen (within the
+    hard sieve's tolerance tol_i, ``separator.sieve_tolerance``: for pulp the drainage depth D,
+    the drain band), 0 away from it."""
     rho = safe_norm(p.pos[:, 1:])
-    return jax.nn.sigmoid((rho + p.radius - (dp.screen_radius - dp.sieve_tolerance)) / width)
+    return jax.nn.sigmoid((rho + p.radius - (dp.screen_radius - sieve_tolerance(dp, p.material))) / width)
 
 
 def sliding_speed(p):
