@@ -5,6 +5,7 @@ per run under ``--out`` so that an interrupted campaign resumes.
     python -m experiments.device_campaign --study centre --strength 2e4 --plans 0,1,2
     python -m experiments.device_campaign --study sweeps --strength 2e4 --plans 0
     python -m experiments.device_campaign --study strength --strengths 2e4 --only 0/2   # share 0 of 2
+    python -m experiments.device_campaign --study table8 --strength 5e3 --pulp-cohesion 0 --pulp-drain 0.01068 --plans 0,1
 
 ``--only K/M`` runs every M-th case starting at K (two processes on two cores).
 """
@@ -33,12 +34,29 @@ def cases(study, strengths, plans, time, config, cohesion=None, pulp_cohesion=No
     if study == "sweeps":
         return [Case(*d, plan=p, flesh_strength=strengths[0], time=time, config=config, **pulp)
                 for d in SWEEPS for p in plans]
-    raise SystemExit(f"error: --study: one of strength, centre, sweeps, got {study!r}")
+    if study == "table8":
+        return [Case(*d, plan=p, flesh_strength=strengths[0], time=time, config=config, **pulp)
+                for p in plans for d in table8_points()]
+    raise SystemExit(f"error: --study: one of strength, centre, sweeps, cohesion, table8, got {study!r}")
+
+
+def table8_points() -> list[tuple]:
+    """The 12 non-centre points of the paper's Box-Behnken design (Table 8 runs 1-12) in natural
+    units, in the table's order (the packaged CSV)."""
+    import csv
+    from importlib import resources
+
+    from design.doe import coded_to_natural
+    from design.optimise import RANGES
+    with (resources.files("jaxdem") / "data" / "table8_box_behnken.csv").open() as f:
+        coded = [[float(r[c]) for c in "ABC"] for r in csv.DictReader(f)]
+    nat = coded_to_natural([c for c in coded if any(c)], list(RANGES.values()))
+    return [tuple(float(round(v, 6)) for v in row) for row in nat]
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--study", required=True, choices=("strength", "centre", "sweeps", "cohesion"))
+    ap.add_argument("--study", required=True, choices=("strength", "centre", "sweeps", "cohesion", "table8"))
     ap.add_argument("--cohesion", type=float, default=0.0, help="cohesion study: x Table 3's flesh JKR surface energy")
     ap.add_argument("--strengths", "--strength", default="2e5", help="flesh bond strength(s) sigma_c = tau_c, Pa")
     ap.add_argument("--plans", default="0", help="mixture plans, comma separated")

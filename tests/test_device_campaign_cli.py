@@ -9,7 +9,7 @@ import dataclasses
 from jaxdem.errors import ConfigError
 
 
-@pytest.mark.parametrize("study", ["centre", "strength", "sweeps", "cohesion"])
+@pytest.mark.parametrize("study", ["centre", "strength", "sweeps", "cohesion", "table8"])
 def test_pulp_options_reach_every_case(study):
     todo = cases(study, [5e3], [0, 2], None, "slice-closed", 0.0, 0.0, 0.01068)
     assert todo and all(c.pulp_cohesion == 0.0 and c.pulp_drain == 0.01068 for c in todo)
@@ -27,3 +27,22 @@ def test_without_pulp_options_the_names_are_the_production_models():
 def test_a_drain_without_pulp_is_refused_naming_it():
     with pytest.raises(ConfigError, match="pulp_drain"):
         dataclasses.replace(PRODUCTION, pulp_drain=0.01).validate()
+
+
+def test_table8_study_is_the_twelve_non_centre_box_behnken_points_in_table_order():
+    """Table 8 runs 1-12 in natural units: run 1 is (70, 1, 5), run 2 (150, 1, 5), run 12 (110, 5, 10);
+    every point has exactly two factors off the centre (Box-Behnken), each pair of factors at its
+    four corners once."""
+    import itertools
+
+    from experiments.device_campaign import table8_points
+    pts = table8_points()
+    assert len(pts) == 12 and pts[0] == (70.0, 1.0, 5.0) and pts[1] == (150.0, 1.0, 5.0) and pts[11] == (110.0, 5.0, 10.0)
+    centre = (110.0, 3.0, 5.0)
+    for p in pts:
+        assert sum(a != b for a, b in zip(p, centre)) == 2
+    for i, j in itertools.combinations(range(3), 2):
+        corners = {(p[i], p[j]) for p in pts if p[3 - i - j] == centre[3 - i - j]}
+        assert len(corners) == 4
+    todo = cases("table8", [5e3], [0, 1], None, "slice-closed", None, 0.0, 0.01068)
+    assert len(todo) == 24 and [c.plan for c in todo[:12]] == [0] * 12  # plan 0 of every point first
