@@ -103,3 +103,42 @@ def test_provisional_model_takes_the_pulp_variant_and_the_sweeps_follow_it():
     assert pts[("gap", 1.0)]["G1"]["n"] == 0 and pts[("speed", 110.0)]["G1"]["n"] == 3
     t05 = dict(drained[0], name="short", design=dict(drained[0]["design"], time_s=0.5, plan=7))
     assert report.provisional_model([t05]) is None  # only 1 s runs of the production model count
+
+
+def _pulp_rec(a, b, c, plan, g1, loads=None):
+    r = _rec(a, b, c, plan, 5e3, g1)
+    r = dict(r, name=f"{r['name']}pulp", design=dict(r["design"], pulp_cohesion=0.0, pulp_drain_m=0.01068))
+    if loads is not None:
+        n = len(loads)
+        r["seed_loads"] = {"scale_N": 5.0, "modulus": 4.0, "load_sum_N_m": list(loads), "mass_kg": [1e-3] * n,
+                           "fed": [True] * n, "outlet": [False] * n, "u": [0.5, 0.01][:n]}
+    return r
+
+
+def test_predictions_score_table8_points_and_judge_effects_against_the_centre_scatter():
+    """Runs at Table 8 points with G1 = Table 8's + 1 (plans 0, 1: +0.5, +1.5) give RMSE 1 and
+    Spearman 1 over the points run and the paper's own contrasts as effects; G2 is rescored at
+    the calibrated F0 from the seed loads. With a centre sd of 1 the A effect (-5.93 on 8 point
+    means of 2 plans: se 0.5) is resolved and of Table 8's sign; C (+-0.1) is unresolved."""
+    rows = [t for t in report._table8_rows() if any(t["coded"])]
+    recs = [_pulp_rec(110, 3, 5, p, g, loads=[0.0, 1e3]) for p, g in enumerate((4.0, 5.0, 6.0))]
+    for t in rows:
+        recs += [_pulp_rec(*t["design"], p, t["G1"] + e, loads=[0.0, 1e3]) for p, e in ((0, 0.5), (1, 1.5))]
+    sec = report.sections(recs)
+    cal = sec["calibration"]
+    assert cal["scratch"] is not None  # three centre runs with seed loads
+    pr = sec["predictions"]
+    assert pr["points_run_G1"] == 12 and pr["rmse_G1"] == pytest.approx(1.0, rel=1e-12)
+    assert pr["spearman_G1"] == pytest.approx(1.0)
+    eff = {e["effect"]: e for e in pr["effects_G1"]}
+    paper_a = np.mean([t["G1"] for t in rows if t["coded"][0] > 0]) - np.mean([t["G1"] for t in rows if t["coded"][0] < 0])
+    assert eff["A"]["sim"] == pytest.approx(paper_a, abs=1e-9) and eff["A"]["paper"] == pytest.approx(paper_a, abs=1e-12)
+    assert eff["A"]["se"] == pytest.approx(1.0 * np.sqrt(2 * (4 * 0.5) / 16), rel=1e-12)
+    assert eff["A"]["verdict"] == "same sign as Table 8"
+    assert abs(eff["C"]["sim"]) < 2 * eff["C"]["se"] and eff["C"]["verdict"] == "unresolved"
+    # G2 at the calibrated F0 (mean expected G2 3.92 %: the loaded seed's P = 7.84 % > its draw
+    # 0.01, the unloaded one never): half the mass scratched
+    assert cal["scratch"]["G2_smooth_per_plan"][0] == pytest.approx(3.922, abs=1e-5)
+    assert all(p["G2"][0] == pytest.approx(50.0) for p in pr["points"])
+    md = report.markdown(recs)
+    assert "## Predictions at Table 8's other 12 points" in md and "| 1 | 70 | 1 | 5 | 2 |" in md

@@ -232,9 +232,108 @@ def calibration_section(records, model: dict | None) -> dict:
     key = (model["strength_Pa"], model["pulp_cohesion"], model["pulp_drain_m"])
     runs = [r for r in cal.centre_runs(records, lambda r: _production(r) and _model(r) == key) if r.get("seed_loads")]
     if runs:
-        out["scratch"] = cal.scratch_scale(runs, targets["G2"])
+        from design.calibrate import CalibrationError
+        try:
+            out["scratch"] = cal.scratch_scale(runs, targets["G2"])
+        except CalibrationError as e:
+            out["reasons"]["scratch"] = str(e)
     else:
         out["reasons"]["scratch"] = "no centre run of the provisional model carries seed_loads"
+    return out
+
+
+def _table8_rows():
+    import csv
+    from importlib import resources
+    from design.doe import coded_to_natural
+    from design.optimise import RANGES
+    with (resources.files("jaxdem") / "data" / "table8_box_behnken.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    nat = coded_to_natural([[float(r[c]) for c in "ABC"] for r in rows], list(RANGES.values()))
+    return [{"run": int(r["run"]), "coded": tuple(float(r[c]) for c in "ABC"),
+             "design": tuple(float(round(v, 6)) for v in x), "G1": float(r["G1_impurity_pct"]),
+             "G2": float(r["G2_scratch_pct"])} for r, x in zip(rows, nat)]
+
+
+#: Box-Behnken effects judged against Tables 9-10: coded contrasts over the 12 non-centre points.
+EFFECTS = {"A": lambda c: c[0], "B": lambda c: c[1], "C": lambda c: c[2], "AB": lambda c: c[0] * c[1]}
+
+
+def _effect(points, key, contrast):
+    """(effect, se) of a +-1 contrast over ``points`` ({coded, key: mean, n}): mean over the
+    points where the contrast is +1 minus the mean where it is -1 (points at 0 drop out); se from
+    the per-run scatter ``s`` (each point's mean over n runs has variance s^2 / n). None where a
+    side has no point."""
+    hi = [p for p in points if contrast(p["coded"]) > 0 and p[key] is not None]
+    lo = [p for p in points if contrast(p["coded"]) < 0 and p[key] is not None]
+    if not hi or not lo:
+        return None
+    e = np.mean([p[key] for p in hi]) - np.mean([p[key] for p in lo])
+    var = sum(1.0 / p["n"] for p in hi) / len(hi) ** 2 + sum(1.0 / p["n"] for p in lo) / len(lo) ** 2
+    return float(e), float(np.sqrt(var))
+
+
+def prediction_section(records, model: dict | None, scale: float | None) -> dict | None:
+    """The 12 non-centre Table 8 points run with the provisional model: per point G1 (product)
+    and G2 (rescored at the calibrated scale ``scale`` from each run's seed loads, product
+    basis), mean and sd over plans, next to Table 8; RMSE and Spearman rank correlation over the
+    points run; the A, B, C and AB effects (Box-Behnken contrasts) with standard errors from the
+    centre's plan-to-plan sd, against the same contrasts of Table 8, each a sign at >= 2 se or
+    'unresolved'. None without a model."""
+    if model is None:
+        return None
+    from scipy.stats import spearmanr
+    from .outcomes import g2_at_scale
+    from . import calibration as cal_mod
+    key = (model["strength_Pa"], model["pulp_cohesion"], model["pulp_drain_m"])
+    at = [r for r in records if _production(r) and _model(r) == key]
+
+    def g2(r):
+        if scale is not None and r.get("seed_loads"):
+            loads, m = cal_mod._loads(r)
+            return float(g2_at_scale(loads, scale, m)["G2"])
+        return None
+
+    rows, centre = [], {"G1": [], "G2": []}
+    for t in _table8_rows():
+        runs = [r for r in at if _design(r) == t["design"]]
+        g1s = [r["G1_product"] for r in runs if r.get("G1_product") is not None]
+        g2s = [v for v in (g2(r) for r in runs) if v is not None]
+        if t["coded"] == (0.0, 0.0, 0.0):
+            centre = {"G1": g1s, "G2": g2s}
+            continue
+        rows.append({"run": t["run"], "design": t["design"], "coded": t["coded"], "paper_G1": t["G1"],
+                     "paper_G2": t["G2"], "plans": [r["design"]["plan"] for r in runs],
+                     "G1": _stats(g1s)[:2], "G2": _stats(g2s)[:2], "n": len(g1s), "n_G2": len(g2s)})
+    out = {"scale_N": scale, "points": rows, "centre": {k: _stats(v) for k, v in centre.items()}}
+    for k in ("G1", "G2"):
+        have = [r for r in rows if r[k][0] is not None]
+        out[f"points_run_{k}"] = len(have)
+        sim = np.array([r[k][0] for r in have])
+        pap = np.array([r[f"paper_{k}"] for r in have])
+        out[f"rmse_{k}"] = float(np.sqrt(np.mean((sim - pap) ** 2))) if have else None
+        rho = spearmanr(sim, pap).statistic if len(have) >= 3 else None
+        out[f"spearman_{k}"] = None if rho is None or not np.isfinite(rho) else float(rho)
+        sd = _stats(centre[k])[1]
+        sim_pts = [{"coded": r["coded"], "y": r[k][0], "n": max(r["n"] if k == "G1" else r["n_G2"], 1)} for r in rows]
+        pap_pts = [{"coded": r["coded"], "y": r[f"paper_{k}"], "n": 1} for r in rows]
+        eff = []
+        for name, c in EFFECTS.items():
+            sim_e = _effect(sim_pts, "y", c)
+            pap_e = _effect(pap_pts, "y", c)
+            row = {"effect": name, "paper": pap_e[0] if pap_e else None, "sim": None, "se": None, "verdict": None}
+            if sim_e is not None:
+                row["sim"] = sim_e[0]
+                if sd is not None:
+                    row["se"] = sd * sim_e[1]
+                    z = sim_e[0] / row["se"] if row["se"] > 0 else (math.inf if sim_e[0] != 0 else 0.0)
+                    row["verdict"] = ("unresolved" if abs(z) < 2 else
+                                      ("same sign as Table 8" if np.sign(sim_e[0]) == np.sign(row["paper"]) else
+                                       "opposite sign to Table 8"))
+                else:
+                    row["verdict"] = "no centre scatter to judge"
+            eff.append(row)
+        out[f"effects_{k}"] = eff
     return out
 
 
@@ -298,6 +397,8 @@ def sections(records) -> dict:
                                    "baseline_G1_product": ref.get("G1_product") if ref else None,
                                    "baseline_G2_product": ref.get("G2_product") if ref else None})
     out["calibration"] = calibration_section(records, model)
+    scratch = out["calibration"].get("scratch")
+    out["predictions"] = prediction_section(records, model, scratch["value"] if scratch else None)
     out["variants"] = variants(records)
     out["holes"] = []
     axial = [r for r in records if r.get("config") == "slice-axial" and _design(r) == CENTRE
@@ -377,6 +478,34 @@ def calibration_lines(cal: dict | None) -> list[str]:
     return lines
 
 
+def prediction_lines(pr: dict | None) -> list[str]:
+    """The report's prediction section from ``prediction_section``'s data."""
+    if pr is None or not (pr["points_run_G1"] or pr["points_run_G2"]):
+        return []
+    f0 = pr["scale_N"]
+    lines = ["", "## Predictions at Table 8's other 12 points (provisional model, blind)", "",
+             f"G1 product basis; G2 hard, rescored at the calibrated F0 = "
+             f"{'n/a' if f0 is None else f'{f0:.4g} N'} from each run's seed loads. Mean ± sd over plans.", "",
+             "| run | A | B | C | plans | G1 % | Table 8 G1 % | G2 % | Table 8 G2 % |", "|---|---|---|---|---|---|---|---|---|"]
+    ms = lambda v: "not run" if v[0] is None else _fmt(v[0]) + ("" if v[1] is None else " ± " + _fmt(v[1]))
+    for r in pr["points"]:
+        a, b, c = r["design"]
+        lines.append(f"| {r['run']} | {a:g} | {b:g} | {c:g} | {r['n']} | {ms(r['G1'])} | {_fmt(r['paper_G1'])} | "
+                     f"{ms(r['G2'])} | {_fmt(r['paper_G2'])} |")
+    for k in ("G1", "G2"):
+        n = pr[f"points_run_{k}"]
+        lines += ["", f"{k} over the {n} point{'s' if n != 1 else ''} run: RMSE {_fmt(pr[f'rmse_{k}'])} points, Spearman "
+                      f"rank correlation {_fmt(pr[f'spearman_{k}'])} (n/a below 3 points)."]
+        lines += ["", f"| {k} effect | jaxdem | se (centre sd) | Table 8 | verdict |", "|---|---|---|---|---|"]
+        for e in pr[f"effects_{k}"]:
+            lines.append(f"| {e['effect']} | {_fmt(e['sim'])} | {_fmt(e['se'])} | {_fmt(e['paper'])} | "
+                         f"{e['verdict'] or 'not enough points'} |")
+    lines += ["", "Effects are Box-Behnken contrasts (mean where the coded factor, or the product AB, is +1 minus "
+                  "where it is -1), on the simulator's points and, by the same formula, on Table 8's. A sign is stated "
+                  "at 2 standard errors or more, the errors from the centre's plan-to-plan sd."]
+    return lines
+
+
 def markdown(records, figures: dict | None = None) -> str:
     """The report text; every number comes from ``records`` or the packaged paper tables."""
     sec = sections(records)
@@ -426,6 +555,7 @@ def markdown(records, figures: dict | None = None) -> str:
             lines.append(f"At the bed's axial speed {_fmt(v, 4)} m/s the machine's 0.850 m path takes "
                          f"{_fmt(0.850 / v, 1)} s, against the paper's 1 s of simulated time.")
     lines += calibration_lines(sec.get("calibration"))
+    lines += prediction_lines(sec.get("predictions"))
     if sec.get("axial"):
         lines += ["", "## The bed's axial speed against C (provisional model)", "", "| C (deg) | plan | axial speed (m/s) |",
                   "|---|---|---|"]
