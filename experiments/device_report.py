@@ -9,10 +9,13 @@ import argparse
 import sys
 from pathlib import Path
 
+import jax
+
 from jaxdem.device.report import load, render_readme, write
 
 
 def main(argv=None) -> int:
+    jax.config.update("jax_enable_x64", True)  # the calibration's Newton iterates (device.calibration)
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--runs", default="experiments/results/device/runs")
     ap.add_argument("--out", default="experiments/results/device")

@@ -2,11 +2,15 @@
 
     python -m experiments.separator --speed 110 --gap 3 --angle 5 [--config slice-closed|slice|reduced|full] \
         [--time 1.0] [--out run.h5] [--json] [--plan 0] [--snapshot-every 0.01] [--float64] \
-        [--flesh-strength PA] [--flesh-shear-strength PA] [--g1-basis product|outlet] [--pulp-cohesion K [--pulp-drain M]]
+        [--flesh-strength PA] [--flesh-shear-strength PA] [--g1-basis product|outlet] [--pulp-cohesion K [--pulp-drain M]] \
+        [--scratch-scale N] [--model calibrated|uncalibrated]
 
 The default is the production model (``slice-closed``: a periodic axial slice of the machine,
 its screen closed all round and the mixture fed inside the drum, under the paper's protocol,
-1 s); ``--time`` shortens it.
+1 s); ``--time`` shortens it. ``--model calibrated`` (the default) takes the flesh strength,
+pulp, drainage depth and scratch scale calibrated at the centre (``jaxdem/data/calibrated_model.json``,
+``python -m experiments.device_calibration --adopt``); an explicit option overrides its value;
+``--model uncalibrated`` keeps the config's and the bodies' defaults (no pulp).
 
 Writes ``run.h5`` (snapshots of the active spheres, per-step time series, outcomes, the config)
 and ``run.xdmf`` next to it (ParaView: open the .xdmf, Xdmf3 reader, glyph spheres by radius).
@@ -22,7 +26,7 @@ import sys
 import jax
 
 
-def main(argv=None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     from jaxdem.device.separator import CONFIGS
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--config", choices=tuple(CONFIGS), default="slice-closed",
@@ -39,7 +43,8 @@ def main(argv=None) -> int:
     ap.add_argument("--segment", type=int, default=200, help="steps per jitted segment")
     ap.add_argument("--feed-mass", type=float, default=None, help="override the config's feed mass (kg)")
     ap.add_argument("--flesh-strength", type=float, default=None,
-                    help="flesh bond tensile strength sigma_c (Pa); default: bodies.FLESH_STRENGTH (0.2 MPa, assumed)")
+                    help="flesh bond tensile strength sigma_c (Pa); default: the model's (uncalibrated: "
+                         "bodies.FLESH_STRENGTH, 0.2 MPa, assumed)")
     ap.add_argument("--flesh-shear-strength", type=float, default=None,
                     help="flesh bond shear strength tau_c (Pa); default: equal to sigma_c")
     ap.add_argument("--g1-basis", choices=("product", "outlet"), default=None,
@@ -49,12 +54,37 @@ def main(argv=None) -> int:
     ap.add_argument("--pulp-drain", type=float, default=None,
                     help="m: pulp (with --pulp-cohesion) sieves when within this of the screen over a hole, "
                          "its juice draining through the layer on the screen (default: the config's sieve tolerance)")
+    ap.add_argument("--scratch-scale", type=float, default=None,
+                    help="N, Weibull scale F0 of the scratch rule (default: the model's)")
+    ap.add_argument("--model", choices=("calibrated", "uncalibrated"), default="calibrated",
+                    help="calibrated: the centre calibration's strength, pulp, drain and F0 (default)")
     ap.add_argument("--cohesion-scale", type=float, default=None,
                     help="x Table 3's JKR surface energy of flesh-flesh and seed-flesh (default: as printed)")
     ap.add_argument("--float64", action="store_true")
     ap.add_argument("--json", action="store_true", help="print the outcomes as JSON")
     ap.add_argument("--no-progress", action="store_true")
-    a = ap.parse_args(argv)
+    return ap
+
+
+MODEL_OPTIONS = ("flesh_strength", "pulp_cohesion", "pulp_drain", "scratch_scale")
+
+
+def case_of(a):
+    """The run of the parsed options ``a``: the model's parameters (``--model``), each overridden
+    by its option where given."""
+    from jaxdem.device.runner import Case
+    model = {}
+    if a.model == "calibrated":
+        from jaxdem.device.calibration import calibrated_model
+        m = calibrated_model()
+        model = {k: getattr(m, k) for k in MODEL_OPTIONS}
+    model.update({k: getattr(a, k) for k in MODEL_OPTIONS if getattr(a, k) is not None})
+    return Case(speed=a.speed, gap=a.gap, angle=a.angle, plan=a.plan, flesh_shear_strength=a.flesh_shear_strength,
+                time=a.time, config=a.config, cohesion_scale=a.cohesion_scale, **model)
+
+
+def main(argv=None) -> int:
+    a = build_parser().parse_args(argv)
     if a.float64:
         jax.config.update("jax_enable_x64", True)
     import dataclasses
@@ -62,7 +92,8 @@ def main(argv=None) -> int:
     import jax.numpy as jnp
 
     from jaxdem.device import io as dio
-    from jaxdem.device.runner import Case, run_case
+    from jaxdem.device.runner import run_case
+    from jaxdem.device.separator import CONFIGS
     from jaxdem.errors import ConfigError
 
     cfg = CONFIGS[a.config]
@@ -72,9 +103,7 @@ def main(argv=None) -> int:
         dio.check_run_options(**{k: getattr(a, k) for k in dio.RUN_OPTIONS})
         if a.feed_mass is not None:
             cfg = dataclasses.replace(cfg, feed_mass=a.feed_mass)
-        case = Case(speed=a.speed, gap=a.gap, angle=a.angle, plan=a.plan, flesh_strength=a.flesh_strength,
-                    flesh_shear_strength=a.flesh_shear_strength, time=a.time, config=a.config,
-                    cohesion_scale=a.cohesion_scale, pulp_cohesion=a.pulp_cohesion, pulp_drain=a.pulp_drain)
+        case = case_of(a)
         doc = run_case(case, cfg, out=a.out, snapshot_every=a.snapshot_every, segment=a.segment,
                        progress=not a.no_progress, dtype=jnp.float64 if a.float64 else jnp.float32)
     except ConfigError as e:

@@ -57,3 +57,25 @@ def test_drain_depth_secant_from_two_levels():
     assert res["se"] == pytest.approx((1.0 / np.sqrt(3)) / 5000.0, rel=1e-9)
     with pytest.raises(ConfigError, match="two or more"):
         calibration.drain_depth(recs[:3], 4.97)
+
+
+def test_the_adopted_model_is_the_committed_calibration():
+    """``jaxdem/data/calibrated_model.json`` (the production defaults) is what ``adopt`` makes of
+    the committed report's calibration: no value typed by hand, none left stale."""
+    import json
+    from pathlib import Path
+    data = json.loads((Path(__file__).resolve().parents[1] / "experiments" / "results" / "device" /
+                       "report_data.json").read_text())
+    want = calibration.adopt(data["calibration"], data["provisional_model"])
+    got = calibration.calibrated_model()
+    for k in ("flesh_strength", "pulp_cohesion", "pulp_drain", "scratch_scale"):
+        assert getattr(got, k) == pytest.approx(getattr(want, k), rel=1e-12), k
+
+
+def test_a_missing_or_bad_model_file_is_a_config_error(tmp_path):
+    with pytest.raises(ConfigError, match="cannot read"):
+        calibration.calibrated_model(tmp_path / "none.json")
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"flesh_strength": -1, "pulp_cohesion": 0, "pulp_drain": 0.01, "scratch_scale": 1, "source": {}}')
+    with pytest.raises(ConfigError, match="flesh_strength"):
+        calibration.calibrated_model(bad)

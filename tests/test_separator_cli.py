@@ -36,6 +36,8 @@ BAD = [
     (["--cohesion-scale", "-1"], "cohesion_scale"),
     (["--pulp-cohesion", "-1"], "pulp_cohesion"),
     (["--pulp-cohesion", "0", "--pulp-drain", "-1"], "pulp_drain"),
+    (["--scratch-scale", "-1"], "scratch_scale"),
+    (["--scratch-scale", "0", "--model", "uncalibrated"], "scratch_scale"),
 ]
 
 
@@ -73,7 +75,7 @@ def test_bad_option_is_refused_naming_it(refused, k):
     assert r["stdout"] == ""  # nothing ran, nothing printed
 
 
-@pytest.mark.parametrize("args", [["--config", "huge"], ["--g1-basis", "juice"]])
+@pytest.mark.parametrize("args", [["--config", "huge"], ["--g1-basis", "juice"], ["--model", "tuned"]])
 def test_choices_are_enforced(args):
     r = _cli(args)
     assert r.returncode == 2 and "invalid choice" in r.stderr
@@ -88,3 +90,19 @@ def test_strict_json_turns_non_finite_values_into_null_with_a_reason():
     assert back["G2"] == 2.5 and back["n"] == 3
     assert "G1" in back["null_reasons"] and "series" in back["null_reasons"]
     assert not any(isinstance(v, float) and not math.isfinite(v) for v in back.values())
+
+
+def test_the_calibrated_model_is_the_default_and_an_option_overrides_it():
+    """``--model calibrated`` (default) runs the adopted calibration's strength, pulp, drain and
+    F0; an explicit option replaces only its own value; ``uncalibrated`` leaves them unset (the
+    config's and the bodies' defaults: no pulp, F0 = 5 N)."""
+    from experiments.separator import build_parser, case_of
+    from jaxdem.device.calibration import calibrated_model
+    m = calibrated_model()
+    c = case_of(build_parser().parse_args([]))
+    assert (c.flesh_strength, c.pulp_cohesion, c.pulp_drain, c.scratch_scale) == (
+        m.flesh_strength, m.pulp_cohesion, m.pulp_drain, m.scratch_scale)
+    c = case_of(build_parser().parse_args(["--scratch-scale", "2.5"]))
+    assert c.scratch_scale == 2.5 and c.pulp_drain == m.pulp_drain
+    c = case_of(build_parser().parse_args(["--model", "uncalibrated"]))
+    assert (c.flesh_strength, c.pulp_cohesion, c.pulp_drain, c.scratch_scale) == (None, None, None, None)

@@ -24,7 +24,11 @@ Table 5 gives 3.90 % for the same simulation the Table 8 centre runs give 4.97 %
 from __future__ import annotations
 
 import csv
+import dataclasses
+import json
+import math
 from importlib import resources
+from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
@@ -61,12 +65,16 @@ def centre_runs(records, keep=lambda r: True) -> list[dict]:
 
 
 def _loads(r):
+    """A record's ``seed_loads`` as ``outcomes.g2_at_scale`` takes them, and the Weibull modulus;
+    in float64 where x64 is on (``experiments.device_report`` turns it on: a Newton tolerance of
+    1e-6 points is below float32's resolution of a G2 of a few percent)."""
+    _F = jnp.result_type(float)
     sl = r.get("seed_loads")
     if sl is None:
         raise ConfigError(f"records: run {r.get('name')!r} has no seed_loads (recorded before they were kept); re-run it")
-    return {"load_sum": jnp.asarray(sl["load_sum_N_m"], jnp.float64), "mass": jnp.asarray(sl["mass_kg"], jnp.float64),
+    return {"load_sum": jnp.asarray(sl["load_sum_N_m"], _F), "mass": jnp.asarray(sl["mass_kg"], _F),
             "fed": jnp.asarray(sl["fed"], bool), "outlet": jnp.asarray(sl["outlet"], bool),
-            "u": jnp.asarray(sl["u"], jnp.float64)}, float(sl["modulus"])
+            "u": jnp.asarray(sl["u"], _F)}, float(sl["modulus"])
 
 
 def scratch_scale(runs, target: float, bracket=(0.05, 50.0), basis: str = "product", tol: float = 1e-6) -> dict:
@@ -111,3 +119,60 @@ def drain_depth(records, target: float, keep=lambda r: True) -> dict:
             "levels": [{"pulp_drain_m": L.x, "G1_mean": L.mean, "G1_se": L.se, "plans": L.n,
                         "G1_per_plan": by[L.x]} for L in levels],
             "slope_pct_per_m": it.slope, "method": "secant on plan means of hard G1, stop when |step| <= se(D)"}
+
+
+#: Where the adopted calibration lives (shipped with the package; written by
+#: ``python -m experiments.device_calibration --adopt`` from the committed run records).
+MODEL_FILE = Path(__file__).resolve().parents[1] / "data" / "calibrated_model.json"
+
+
+@dataclasses.dataclass(frozen=True)
+class CalibratedModel:
+    """The production model's free parameters as calibrated at the centre: flesh bond strength
+    sigma_c = tau_c (Pa; every bond breaks within the run at this strength, so G1 does not depend
+    on it), cohesionless pulp (x Table 3's JKR energy), the pulp drainage depth D (m) and the
+    Weibull scale F0 (N). ``source`` names the runs and the method."""
+
+    flesh_strength: float
+    pulp_cohesion: float
+    pulp_drain: float
+    scratch_scale: float
+    source: dict
+
+    def check(self) -> "CalibratedModel":
+        for name in ("flesh_strength", "pulp_drain", "scratch_scale"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ConfigError(f"calibrated model: {name} must be finite and > 0, got {v!r}")
+        if not (math.isfinite(self.pulp_cohesion) and self.pulp_cohesion >= 0):
+            raise ConfigError(f"calibrated model: pulp_cohesion must be >= 0, got {self.pulp_cohesion!r}")
+        return self
+
+
+def calibrated_model(path: str | Path | None = None) -> CalibratedModel:
+    """The adopted calibration (``MODEL_FILE``); ConfigError naming the file when it is missing
+    or malformed."""
+    path = Path(path) if path is not None else MODEL_FILE
+    try:
+        d = json.loads(path.read_text())
+        return CalibratedModel(**d).check()
+    except (OSError, ValueError, TypeError) as e:
+        raise ConfigError(f"calibrated model: cannot read {path}: {e}") from None
+
+
+def adopt(calibration: dict, model: dict) -> CalibratedModel:
+    """The model to adopt from a report's ``calibration`` section and its provisional ``model``:
+    D is the measured level when the secant's step is inside its standard error (no run at the
+    secant's D exists), else the secant's D; F0 the Newton solution. ConfigError when a part is
+    missing."""
+    d, f = calibration.get("drain"), calibration.get("scratch")
+    if d is None or f is None:
+        raise ConfigError(f"calibration: both D and F0 are needed, reasons: {calibration.get('reasons')}")
+    depth = d["current"] if d["converged"] else d["value"]
+    return CalibratedModel(
+        flesh_strength=float(model["strength_Pa"]), pulp_cohesion=float(model["pulp_cohesion"]),
+        pulp_drain=float(depth), scratch_scale=float(f["value"]),
+        source={"drain": {"secant_value_m": d["value"], "se_m": d["se"], "converged": d["converged"],
+                          "levels_m": [L["pulp_drain_m"] for L in d["levels"]]},
+                "scratch": {"se_N": f["se"], "runs": f["runs"], "target_pct": f["target_pct"]},
+                "target_G1_pct": d["target_pct"], "method": "device.calibration (secant on D, Newton on F0)"}).check()

@@ -41,6 +41,7 @@ class Case:
     cohesion_scale: float | None = None  # x the JKR surface energy of flesh-flesh and seed-flesh (None: Table 3)
     pulp_cohesion: float | None = None  # broken flesh's JKR x Table 3's (None: the config's)
     pulp_drain: float | None = None  # m, pulp drains from this far off the screen (None: the config's)
+    scratch_scale: float | None = None  # N, Weibull scale F0 (None: the config's)
 
     @property
     def name(self) -> str:
@@ -49,7 +50,8 @@ class Case:
         j = "" if self.cohesion_scale is None else f"_jkr{self.cohesion_scale:g}"
         u = "" if self.pulp_cohesion is None else f"_pulp{self.pulp_cohesion:g}"
         w = "" if self.pulp_drain is None else f"_drain{1e3 * self.pulp_drain:g}mm"
-        return f"{self.config}_A{self.speed:g}_B{self.gap:g}_C{self.angle:g}_p{self.plan}{s}{t}{j}{u}{w}"
+        f = "" if self.scratch_scale is None else f"_F{self.scratch_scale:.4g}N"
+        return f"{self.config}_A{self.speed:g}_B{self.gap:g}_C{self.angle:g}_p{self.plan}{s}{t}{j}{u}{w}{f}"
 
 
 def _bond_count(system) -> int:
@@ -114,6 +116,8 @@ def run_case(case: Case, config: SeparatorConfig | None = None, out: str | Path 
         cfg = dataclasses.replace(cfg, pulp_cohesion=float(case.pulp_cohesion))
     if case.pulp_drain is not None:
         cfg = dataclasses.replace(cfg, pulp_drain=float(case.pulp_drain))
+    if case.scratch_scale is not None:
+        cfg = dataclasses.replace(cfg, scratch_scale=float(case.scratch_scale))
     dio.check_run_options(time=case.time, snapshot_every=snapshot_every, flesh_strength=case.flesh_strength,
                           flesh_shear_strength=case.flesh_shear_strength, segment=segment, plan=case.plan)
     t_build = _time.perf_counter()
