@@ -859,12 +859,13 @@ def make_objective(start=(110.0, 3.0, 5.0), horizon: int | None = None, plans: i
                    measure_cost: bool = True, feed_mass: float | None = None, flesh_strength: float | None = None):
     """The device objective of ``python -m design.optimise --objective device`` (module docstring).
 
-    ``case``: "slice" (production: ``separator.SLICE`` fed by mixture plan ``seed``; warm-up
+    ``case``: "slice" (the production model, ``separator.PRODUCTION`` with the adopted calibration's
+    strength, pulp, drainage depth and F0, ``calibration.calibrated_model``, fed by mixture plan ``seed``; warm-up
     ``warmup_time`` s, default the feed time + 0.05 s, then S = ``snapshots`` (default K)
     snapshots ``spacing_time`` apart, default the blade interval 60 / (3 A) s over S, so the
     snapshots spread over the blade phase) or "small" (:func:`bottom_case`, ``feed_mass`` default 0.01 kg,
     warm-up 0.05 s, spacing 0.0065 s: the bed has landed and the first blade sweeps it). ``flesh_strength`` (Pa): the flesh bonds' sigma_c = tau_c
-    (default ``bodies.FLESH_STRENGTH``). At the production size the warm-up is ~1.8e4 steps of the
+    (default: the calibrated model's for "slice", ``bodies.FLESH_STRENGTH`` for "small"). At the production size the warm-up is ~1.8e4 steps of the
     full slice (minutes to tens of minutes on a CPU). ``measure_cost``: time one value and one
     value-and-gradient call (``DeviceWindow.measure``) for ``grad_cost``. Returns a
     :class:`design.optimise.DesignObjective`."""
@@ -890,11 +891,16 @@ def make_objective(start=(110.0, 3.0, 5.0), horizon: int | None = None, plans: i
     from .runner import flesh_options
     fo = flesh_options(flesh_strength)
     if case == "slice":
-        from .separator import build_separator
-        sep = build_separator(SLICE, a, b, c, plan=seed, dtype=dtype, feed_mass=feed_mass, flesh_options=fo)
-        protocol = Protocol.from_config(SLICE, feed_mass)
+        from .calibration import calibrated_model
+        from .separator import PRODUCTION, build_separator
+        m = calibrated_model()
+        prod = dataclasses.replace(PRODUCTION, pulp_cohesion=m.pulp_cohesion, pulp_drain=m.pulp_drain,
+                                   scratch_scale=m.scratch_scale)
+        fo = flesh_options(m.flesh_strength if flesh_strength is None else flesh_strength)
+        sep = build_separator(prod, a, b, c, plan=seed, dtype=dtype, feed_mass=feed_mass, flesh_options=fo)
+        protocol = Protocol.from_config(prod, feed_mass)
         dt = float(sep.system.dt)
-        warm = SLICE.feed_time + 0.05 if warmup_time is None else float(warmup_time)
+        warm = prod.feed_time + 0.05 if warmup_time is None else float(warmup_time)
         blade = 60.0 / (3.0 * a)
         spacing = blade / S if spacing_time is None else float(spacing_time)
     elif case == "small":
