@@ -76,7 +76,8 @@ def test_variants_group_by_model_and_the_readme_block_is_regenerated_in_place():
     assert next(x for x in v if x["pulp_cohesion"] == 0.0)["G1_product"] == (8.0, None)
     scan = {r["strength_Pa"]: r for r in report.sections(recs)["scan"]}
     assert scan[5e3]["plans"] == [0, 1, 2]  # the pulp run stays out of the scan
-    doc = "# title\n\ntext\n<!-- generated:device-variants -->\nold\n<!-- end:device-variants -->\ntail\n"
+    doc = ("# title\n\ntext\n<!-- generated:device-variants -->\nold\n<!-- end:device-variants -->\n"
+           "<!-- generated:device-calibration -->\nold\n<!-- end:device-calibration -->\ntail\n")
     once = report.render_readme(doc, recs)
     assert once == report.render_readme(once, recs) and "old" not in once and once.endswith("tail\n")
     assert "| slice-closed | Table 3 | none | - | 5e+03 | 3 | 5.00 ± 1.00 |" in once

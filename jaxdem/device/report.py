@@ -203,13 +203,20 @@ def variants_table(sec: dict) -> list[str]:
 
 
 def render_readme(doc: str, records) -> str:
-    """``doc`` (README text) with its ``<!-- generated:device-variants -->`` block written from
-    ``records``; the block is appended if missing."""
+    """``doc`` (README text) with its generated blocks written from ``records``:
+    ``device-variants`` (the centre's model variants) and ``device-calibration`` (the centre
+    calibration and the blind predictions); a missing block is appended."""
     import re
-    body = "\n".join(variants_table(sections(records)))
-    block = f"<!-- generated:device-variants -->\n{body}\n<!-- end:device-variants -->"
-    pat = re.compile(r"<!-- generated:device-variants -->.*?<!-- end:device-variants -->", re.S)
-    return pat.sub(lambda _: block, doc) if pat.search(doc) else doc.rstrip() + "\n\n" + block + "\n"
+    sec = sections(records)
+    bodies = {"device-variants": "\n".join(variants_table(sec)),
+              "device-calibration": "\n".join((calibration_lines(sec.get("calibration"))
+                                               + prediction_lines(sec.get("predictions")))[2:]
+                                              or ["(no calibration in the records)"])}
+    for name, body in bodies.items():
+        block = f"<!-- generated:{name} -->\n{body}\n<!-- end:{name} -->"
+        pat = re.compile(f"<!-- generated:{name} -->.*?<!-- end:{name} -->", re.S)
+        doc = pat.sub(lambda _: block, doc) if pat.search(doc) else doc.rstrip() + "\n\n" + block + "\n"
+    return doc
 
 
 def calibration_section(records, model: dict | None) -> dict:
