@@ -141,14 +141,16 @@ def level(x: float, values: Sequence[float]) -> Level:
     return Level(float(x), float(v.mean()), se, int(v.size))
 
 
-def secant_step(levels: Sequence[Level], target: float, start: int = 0) -> Calibration:
+def secant_step(levels: Sequence[Level], target: float, start: int = 0, min_replicates: int = 3) -> Calibration:
     """One secant step towards ``target`` from the measured ``levels`` of a hard response.
 
     The two levels used: the one whose mean is nearest the target (the current iterate) and,
     of the others, the nearest to it in x. x_new = x_a + (target - y_a) (x_a - x_b) / (y_a - y_b).
     Standard error of x (delta method): se(y_a) |dx/dy| -- the scatter of the current level's
     mean carried through the secant slope. ``converged`` (the stopping rule): |x_new - x_a| <=
-    se(x). ``history`` holds the secant as one Iterate numbered from ``start``.
+    se(x), with at least ``min_replicates`` replicates at x_a (a standard error from two is
+    itself too uncertain to stop on). ``history`` holds the secant as one Iterate numbered from
+    ``start``.
 
     ConfigError for fewer than two distinct x; CalibrationError for a flat secant."""
     lv = sorted(levels, key=lambda L: abs(L.mean - target))
@@ -162,5 +164,5 @@ def secant_step(levels: Sequence[Level], target: float, start: int = 0) -> Calib
     x_new = a.x + (target - a.mean) / slope
     se = None if a.se is None else abs(a.se / slope)
     it = Iterate(int(start), a.x, a.mean, slope, x_new - a.x, "secant")
-    converged = se is not None and abs(x_new - a.x) <= se
+    converged = se is not None and a.n >= int(min_replicates) and abs(x_new - a.x) <= se
     return Calibration(x=x_new, se=se, value=a.mean, history=[it], converged=converged)

@@ -66,6 +66,8 @@ def test_secant_on_a_linear_hard_response():
     near = [calibrate.level(9.9, y(9.9)), calibrate.level(6.0, y(6.0))]
     again = calibrate.secant_step(near, 5.0)
     assert again.converged and again.x == pytest.approx(10.0, rel=1e-12)
+    two = [calibrate.level(9.9, y(9.9)[:2]), calibrate.level(6.0, y(6.0))]
+    assert not calibrate.secant_step(two, 5.0).converged  # two replicates are too few to stop on
     with pytest.raises(ConfigError, match="two distinct"):
         calibrate.secant_step([calibrate.level(2.0, y(2.0))], 5.0)
     with pytest.raises(ConfigError, match="finite"):

@@ -162,13 +162,13 @@ def calibrated_model(path: str | Path | None = None) -> CalibratedModel:
 
 def adopt(calibration: dict, model: dict) -> CalibratedModel:
     """The model to adopt from a report's ``calibration`` section and its provisional ``model``:
-    D is the measured level when the secant's step is inside its standard error (no run at the
-    secant's D exists), else the secant's D; F0 the Newton solution. ConfigError when a part is
-    missing."""
+    D is the measured level nearest the target (the secant's current iterate: a model that has
+    been run), whether or not the secant has converged -- ``source.drain`` records which, and the
+    secant's next D; F0 the Newton solution. ConfigError when a part is missing."""
     d, f = calibration.get("drain"), calibration.get("scratch")
     if d is None or f is None:
         raise ConfigError(f"calibration: both D and F0 are needed, reasons: {calibration.get('reasons')}")
-    depth = d["current"] if d["converged"] else d["value"]
+    depth = d["current"]
     return CalibratedModel(
         flesh_strength=float(model["strength_Pa"]), pulp_cohesion=float(model["pulp_cohesion"]),
         pulp_drain=float(depth), scratch_scale=float(f["value"]),
