@@ -459,7 +459,12 @@ def calibration_lines(cal: dict | None) -> list[str]:
                       f", a step of {_fmt(1e3 * d['step'])} mm. "
                       + ("The step is inside the standard error of D: stop; the calibrated depth is the measured "
                          f"level D = {1e3 * d['current']:.2f} mm." if d["converged"] else
-                         "The step exceeds the standard error of D: the next run is at the secant's D.")]
+                         ("Not converged: " + ("fewer than 3 plans at the current level"
+                                               if next(L["plans"] for L in d["levels"] if L["pulp_drain_m"] == d["current"]) < 3
+                                               else "the step exceeds the standard error of D")
+                          + f"; the next iterate is D = {_fmt(1e3 * d['value'])} mm (3 plans), and until it is run the "
+                            f"production model keeps the measured level nearest the target, D = "
+                            f"{1e3 * d['current']:.2f} mm."))]
     elif "drain" in cal["reasons"]:
         lines += ["", f"D: not calibrated ({cal['reasons']['drain']})."]
     f = cal.get("scratch")
