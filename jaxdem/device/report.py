@@ -210,7 +210,7 @@ def render_readme(doc: str, records) -> str:
     sec = sections(records)
     bodies = {"device-variants": "\n".join(variants_table(sec)),
               "device-calibration": "\n".join((calibration_lines(sec.get("calibration"))
-                                               + prediction_lines(sec.get("predictions")))[2:]
+                                               + prediction_lines(sec.get("predictions")))[3:]
                                               or ["(no calibration in the records)"])}
     for name, body in bodies.items():
         block = f"<!-- generated:{name} -->\n{body}\n<!-- end:{name} -->"
@@ -434,6 +434,11 @@ def sections(records) -> dict:
     return strict_json(out)
 
 
+def _calibrated_is(sec: dict, model: dict) -> bool:
+    d = (sec.get("calibration") or {}).get("drain")
+    return bool(d and d["converged"] and d["current"] == model["pulp_drain_m"])
+
+
 def calibration_lines(cal: dict | None) -> list[str]:
     """The report's calibration section from ``calibration_section``'s data."""
     if cal is None:
@@ -554,9 +559,12 @@ def markdown(records, figures: dict | None = None) -> str:
                       f"(strength, pulp, drain; table of variants below): {model_label(model)}, G1 "
                       f"{_fmt(model['G1_product_mean'])} %"
                       f"{'' if model['G1_product_sd'] is None else ' ± ' + _fmt(model['G1_product_sd'])} "
-                      f"({model['plans']} plan{'s' if model['plans'] != 1 else ''}). **Provisional**: chosen at one "
-                      f"condition among the models measured, not calibrated (the calibration issue does that on the "
-                      f"centre and predicts the rest); the sweeps below use it."]
+                      f"({model['plans']} plan{'s' if model['plans'] != 1 else ''}). "
+                      + ("Its D is the calibrated one (the secant at the centre stops on it, section below); the "
+                         "sweeps and predictions below use it, with G2 rescored at the calibrated F0 in the "
+                         "predictions." if _calibrated_is(sec, model) else
+                         "**Provisional**: chosen at one condition among the models measured, not calibrated; the "
+                         "sweeps below use it.")]
         from .separator import PRODUCTION
         lo = min(v["G1_product"][0] for v in sec["variants"] if v["G1_product"][0] is not None
                  and v["config"] == PRODUCTION.name and v["cohesion_scale"] is None)
