@@ -222,6 +222,7 @@ def test_insert_waits_for_a_clear_cell():
         assert bool(jnp.any(cs3.active))
 
 
+@pytest.mark.slow  # 107 s; tests/test_device_feed.py checks the device feed
 def test_feeding_at_a_mass_rate():
     rate = 0.05  # kg/s
     mix = factory.mixture(MATS, 0.004, 0.2, ((-0.02, -0.02, 0.10), (0.02, 0.02, 0.12)), rate=rate, plan=4,

@@ -277,7 +277,7 @@ def _free_cube_energy(dt_factor, zeta):
     return float(np.max(np.asarray(obs)) / ke(state)), exact, bonds.critical_time_step(bp, p, method="gershgorin")
 
 
-@pytest.mark.parametrize("zeta", [0.0, 0.59])
+@pytest.mark.parametrize("zeta", [0.0, pytest.param(0.59, marks=pytest.mark.slow)])  # 33 s each
 def test_exact_bond_time_step_brackets_the_instability(zeta):
     """The eigenvalue limit is the real one: at 0.95 x it the cube's energy never grows (the
     undamped cube conserves it to 1 %); at 1.15 x it grows by orders of magnitude. Undamped,

@@ -130,6 +130,7 @@ def states_for(sep, mats, seed):
     return build_custom(CFG, parts, mats, 110.0, 3.0, 5.0, dt=5e-5).state
 
 
+@pytest.mark.slow  # 210 s; the window tests cover smooth-outcome gradients
 def test_short_run_outcomes_and_finite_gradients(patch):
     sep, f, mats = patch
     a = [jnp.asarray(v, F64) for v in (110.0, 3.0, 5.0)]

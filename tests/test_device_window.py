@@ -121,8 +121,9 @@ def test_sliding_speed_and_screen_band():
     e = np.array([0.0, 0.09, 0.1]) / math.hypot(0.09, 0.1)
     vt = np.array([1.0, -0.5, 0.25]) - np.dot([1.0, -0.5, 0.25], e) * e
     np.testing.assert_allclose(v, [0.5, np.linalg.norm(vt)], rtol=1e-14)
-    dp = SimpleNamespace(screen_radius=0.15, sieve_tolerance=2e-4)
-    q = SimpleNamespace(pos=jnp.asarray([[0.0, 0.0, -(0.15 - 2e-4 - 2e-3)]], F64), radius=jnp.asarray([2e-3], F64))
+    dp = SimpleNamespace(screen_radius=0.15, sieve_tolerance=2e-4, pulp_material=-1, pulp_drain=None)
+    q = SimpleNamespace(pos=jnp.asarray([[0.0, 0.0, -(0.15 - 2e-4 - 2e-3)]], F64), radius=jnp.asarray([2e-3], F64),
+                        material=jnp.asarray([1]))
     assert float(W.screen_band(dp, q, 5e-5)[0]) == pytest.approx(0.5, abs=1e-9)
 
 

@@ -14,6 +14,8 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
+import pytest  # noqa: E402
+
 from jaxdem.discrepancy.__main__ import main  # noqa: E402
 
 EXAMPLE = resources.files("jaxdem.data").joinpath("example_synthetic_oblique_impact.csv")
@@ -26,6 +28,7 @@ def run(*argv):
     return rc, buf.getvalue()
 
 
+@pytest.mark.slow  # 56 s
 def test_example_with_and_without_the_restitution(tmp_path):
     model = tmp_path / "alumina.toml"
     model.write_text("[impact]\nrestitution = 0.98\nrestitution_range = [0.95, 0.99]\n")

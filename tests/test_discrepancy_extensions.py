@@ -68,6 +68,7 @@ def test_kuwabara_kono_matches_the_viscoelastic_expansion():
     assert np.all(np.diff(e_strong) < 0) and e_strong[0] < 0.95
 
 
+@pytest.mark.slow  # 45 s
 def test_jkr_adhesion_sticks_slow_impacts_and_vanishes_at_zero_energy():
     speeds = np.array([0.005, 0.02, 0.05, 0.2, 1.0])
     e_adh = restitution(apply_extension(baseline_law(), "jkr_adhesion", {"surface_energy": 0.2}), speeds,
@@ -79,7 +80,8 @@ def test_jkr_adhesion_sticks_slow_impacts_and_vanishes_at_zero_energy():
     np.testing.assert_allclose(e_tiny, 0.7, rtol=2e-3)
 
 
-@pytest.mark.parametrize("extension,value", [("thornton_plastic", 0.4), ("jkr_adhesion", 0.1),
+@pytest.mark.parametrize("extension,value", [("thornton_plastic", 0.4),
+                                             pytest.param("jkr_adhesion", 0.1, marks=pytest.mark.slow),  # 41 s
                                              ("tangential_compliance", 0.5), ("microslip", 0.5)])
 def test_residual_jacobian_matches_finite_differences(extension, value):
     speeds = np.geomspace(0.05, 3.0, 4)

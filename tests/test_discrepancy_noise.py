@@ -93,6 +93,7 @@ def analysed(scale):
     return _cache[scale]
 
 
+@pytest.mark.slow  # 63 s
 def test_honest_stated_uncertainties_give_none():
     res, js = analysed(1.0)
     assert js["noise_model"] == "stated" and js["noise_model_by_output"] == {o: "stated" for o in OUT}

@@ -90,7 +90,10 @@ def analysed(name):
     return _cache[name]
 
 
-@pytest.mark.parametrize("name", list(MECHANISMS))
+# One mechanism in the default suite (kuwabara_kono, 30 s); the others (thornton_plastic 150 s,
+# jkr_adhesion 60 s, ...) with -m slow.
+@pytest.mark.parametrize("name", [n if n == "kuwabara_kono" else pytest.param(n, marks=pytest.mark.slow)
+                                  for n in MECHANISMS])
 def test_hidden_mechanism_is_named_and_recovered(name):
     res, js, _ = analysed(name)
     _, _, _, _, param, true = MECHANISMS[name]

@@ -178,6 +178,7 @@ def test_static_friction_survives_rebuilds():
     assert slide("forgetful") - slide("rebuilt") > 1e-6
 
 
+@pytest.mark.slow  # 68 s; the overflow test stays
 def test_compacted_buffer_ladder_gives_the_full_evaluation():
     """Every branch of the pair stage's buffer ladder (smallest buffer that holds the candidates,
     fallback to all slots) gives the all-slots result: forces, torques, history to 1e-12."""

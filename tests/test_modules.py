@@ -132,6 +132,7 @@ def _mixture_run(extra_modules):
     return system, out
 
 
+@pytest.mark.slow  # 84 s
 def test_bonds_and_clumps_run_is_unchanged_by_a_zero_force_module():
     s0, a = _mixture_run(())
     s1, b = _mixture_run(((BODY_FORCE, BodyForce(jnp.zeros(3, F64))),))

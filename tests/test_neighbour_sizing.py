@@ -13,6 +13,7 @@ jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import jaxdem
 from jaxdem import engine
@@ -85,6 +86,7 @@ def test_masked_list_gives_the_same_forces_and_torques():
         assert np.max(np.abs(a - b)) <= 1e-9 * np.max(np.abs(b))
 
 
+@pytest.mark.slow  # 55 s
 def test_sizing_lattice_never_folds_in_a_periodic_slice():
     """On a simple cubic lattice of spacing s, a point sees 26 others within cutoff + skin when
     sqrt(3) s < cutoff + skin < 2 s; jax-md sizes the width to int(26 x multiplier). A lattice
