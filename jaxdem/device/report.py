@@ -500,7 +500,8 @@ def prediction_lines(pr: dict | None) -> list[str]:
     if pr is None or not (pr["points_run_G1"] or pr["points_run_G2"]):
         return []
     f0 = pr["scale_N"]
-    lines = ["", "## Predictions at Table 8's other 12 points (provisional model, blind)", "",
+    lines = ["", "## Predictions at Table 8's other 12 points ("
+             + ("the centre-calibrated model, blind)" if f0 is not None else "provisional model, F0 not calibrated)"), "",
              f"G1 product basis; G2 hard, rescored at the calibrated F0 = "
              f"{'n/a' if f0 is None else f'{f0:.4g} N'} from each run's seed loads. Mean ± sd over plans.", "",
              "| run | A | B | C | plans | G1 % | Table 8 G1 % | G2 % | Table 8 G2 % |", "|---|---|---|---|---|---|---|---|---|"]
