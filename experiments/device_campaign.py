@@ -42,16 +42,9 @@ def cases(study, strengths, plans, time, config, cohesion=None, pulp_cohesion=No
 
 def table8_points() -> list[tuple]:
     """The 12 non-centre points of the paper's Box-Behnken design (Table 8 runs 1-12) in natural
-    units, in the table's order (the packaged CSV)."""
-    import csv
-    from importlib import resources
-
-    from design.doe import coded_to_natural
-    from design.optimise import RANGES
-    with (resources.files("jaxdem") / "data" / "table8_box_behnken.csv").open() as f:
-        coded = [[float(r[c]) for c in "ABC"] for r in csv.DictReader(f)]
-    nat = coded_to_natural([c for c in coded if any(c)], list(RANGES.values()))
-    return [tuple(float(round(v, 6)) for v in row) for row in nat]
+    units, in the table's order (``report._table8_rows``, the packaged CSV)."""
+    from jaxdem.device.report import _table8_rows
+    return [t["design"] for t in _table8_rows() if any(t["coded"])]
 
 
 def main(argv=None) -> int:
