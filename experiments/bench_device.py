@@ -9,7 +9,8 @@ Builds the slice (``--config``, default the production model) at the centre (110
 more segments through the driver (so a list that overflows on the loaded bed is reallocated as
 in production, outside the timing), then times ``--timed`` steps of the production step
 (mixture + device) in jitted segments. Stage timings (best of 20 jitted calls on the loaded
-state): forced jax-md rebuild, pair forces, wall forces, device bookkeeping; and how many of the
+state): forced rebuild, the pair-history remap onto a list rebuilt after a random-looking
+displacement of up to 0.3 skin, pair forces, wall forces, device bookkeeping; and how many of the
 timed steps rebuilt the list. Particle-steps/s count active spheres. ``error_bits`` != 0 means
 the timed part overflowed its list (its figure is then not valid). The same state is also
 stepped and rebuilt with jax-md's own update (its rebuild and its trigger, in which a slot
@@ -32,7 +33,7 @@ import numpy as np
 
 from jaxdem.device import separator as sep_mod
 from jaxdem.forces import pair_forces, wall_forces
-from jaxdem.neighbours import search_positions
+from jaxdem.neighbours import remap_history, search_positions
 from jaxdem.pytree import replace
 
 
@@ -59,7 +60,9 @@ def stages(sep, state) -> dict:
     q = search_positions(p.pos, p.active, system.lo, system.park)
     skin = system.neighbour.skin
     theirs = jaxmd_lists(sep, state).nbrs
+    moved = jax.jit(lambda x: state.nbrs.update(x + 0.3 * skin * jnp.sin(1e3 * x[:, ::-1])).idx)(q)
     return {
+        "remap_ms": 1e3 * _best(lambda h: remap_history(state.nbrs.idx, moved, h), state.pair_hist),
         "rebuild_ms": 1e3 * _best(lambda x: state.nbrs.update(x + skin).idx, q),
         "rebuild_ms_jaxmd": 1e3 * _best(lambda x: theirs.update(x + skin).idx, q),
         "pair_forces_ms": 1e3 * _best(lambda: pair_forces(system.pair_law, p, system.materials, state.nbrs.idx,

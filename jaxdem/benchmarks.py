@@ -17,6 +17,10 @@ def _g(v, digits=3) -> str:
     return f"{v:.{digits}g}"
 
 
+def _ms(v) -> str:
+    return "not measured" if v is None else f"{v:.1f}"
+
+
 def device_section(d: dict, others: dict | None = None) -> str:
     runs = d["runs"]
     lines = [
@@ -27,9 +31,9 @@ def device_section(d: dict, others: dict | None = None) -> str:
         "",
         "    python -m experiments.bench_device",
         "",
-        "| run | list width K | active spheres | ms/step | particle-steps/s | steps per rebuild | rebuild (ms) | pair forces (ms) "
-        "| wall forces (ms) | device stage (ms) |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| run | list width K | active spheres | ms/step | particle-steps/s | steps per rebuild | rebuild (ms) | history remap (ms) "
+        "| pair forces (ms) | wall forces (ms) | device stage (ms) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     rows = [("device_slice.json", r) for r in runs]
     rows += [(name, r) for name, o in sorted((others or {}).items()) for r in o["runs"]]
@@ -38,11 +42,14 @@ def device_section(d: dict, others: dict | None = None) -> str:
         bad = "" if not r["error_bits"] else " **(list overflowed: not valid)**"
         lines.append(f"| {fname} | {r['neighbour_width']}{tag}{bad} | {r['active_spheres']} | {r['ms_per_step']:.2f} | "
                      f"{_g(r['particle_steps_per_s'])} | {r['steps_per_rebuild']:.1f} | {r['rebuild_ms']:.1f} | "
-                     f"{r['pair_forces_ms']:.2f} | {r['wall_forces_ms']:.2f} | {r['device_update_ms']:.2f} |")
+                     f"{_ms(r.get('remap_ms'))} | {r['pair_forces_ms']:.2f} | {r['wall_forces_ms']:.2f} | {r['device_update_ms']:.2f} |")
     for b in runs:
-        share = b["rebuild_ms"] / b["steps_per_rebuild"] / b["ms_per_step"]
-        lines += ["", f"At K = {b['neighbour_width']} the jax-md rebuild, amortised over "
-                      f"{b['steps_per_rebuild']:.1f} steps, is {100 * share:.0f} % of the step."]
+        per = b["rebuild_ms"] + (b.get("remap_ms") or 0.0)
+        share = per / b["steps_per_rebuild"] / b["ms_per_step"]
+        what = "the rebuild and its history remap" if "remap_ms" in b else "the rebuild"
+        lines += ["", f"At K = {b['neighbour_width']} {what}, amortised over "
+                      f"{b['steps_per_rebuild']:.1f} steps, {'are' if 'remap_ms' in b else 'is'} "
+                      f"{100 * share:.0f} % of the step."]
     for name, o in sorted((others or {}).items()):
         lines += ["", f"{name}: {o['case']}; {o.get('cpu', 'CPU not recorded')}, {o['affinity']} of {o['cpus']} cores"
                       f"{'; ' + o['note'] if o.get('note') else ''}."]

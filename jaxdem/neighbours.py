@@ -158,11 +158,11 @@ def rebuild_dense(spec: NeighbourSpec, position, cell_capacity: int, width: int)
     cell's C slots in slot order; a candidate j is kept when j != i, j is not of i's rigid body
     (``spec.groups``) and |r_i - r_j|^2 < (cutoff + skin)^2 (nearest x image when periodic);
     the row keeps its first ``width`` kept candidates. Why not jax-md's own: it materialises
-    the whole cell grid (cells x C x 3 positions, mostly empty in a drum's bounding box),
-    gathers candidate positions as (N, 27 C, 3) blocks twice and compacts with a scatter;
-    here the cells are ranges of the sorted order (one start and count per cell), the
-    distances are taken per component on 1-D gathers, and the compaction is a binary search
-    of each row's running count (no scatter).
+    the whole cell grid (cells x C x 3 positions, mostly empty in a drum's bounding box) and
+    gathers candidate positions as (N, 27 C, 3) blocks twice; here the cells are ranges of the
+    sorted order (one start and count per cell), the distances are taken per component on 1-D
+    gathers of the cell-sorted positions, and the compaction scatters each kept candidate to
+    its rank in the row (column ``width`` collects the overflow and is dropped).
     """
     n = position.shape[0]
     cell_size, per_side, count, mult, shifts = _grid(spec)
@@ -176,29 +176,34 @@ def rebuild_dense(spec: NeighbourSpec, position, cell_capacity: int, width: int)
     c0, cn = start[near][..., None], occupancy[near][..., None]
     slot = jnp.arange(cell_capacity, dtype=jnp.int32)
     r = jnp.mod(slot - c0, cell_capacity)  # (N, 27, C): rank in the cell of the particle in slot s
-    k = jnp.minimum(c0 + r, n - 1)
-    j = jnp.where(r < cn, order[k], n).reshape(n, -1)  # (N, M) candidates, M = 27 C
-    jj = jnp.minimum(j, n - 1)
-    d = [position[:, a][:, None] - position[:, a][jj] for a in range(3)]
+    valid = r < cn
+    k = jnp.minimum(c0 + r, n - 1)  # (N, 27, C) position in the sorted order
+    # candidates are read from the cell-sorted copies (neighbouring cells are near in memory);
+    # the particle index order[k] is looked up for the kept ones only
+    sorted_pos = position[order]
+    d = [position[:, a][:, None, None] - sorted_pos[:, a][k] for a in range(3)]
     if spec.period:
         d[0] = d[0] - spec.period * jnp.round(d[0] / spec.period)
-    keep = (j < n) & (d[0] * d[0] + d[1] * d[1] + d[2] * d[2] < cutoff_sq)
-    keep &= j != jnp.arange(n, dtype=jnp.int32)[:, None]
+    keep = valid & (d[0] * d[0] + d[1] * d[1] + d[2] * d[2] < cutoff_sq)
+    keep &= order[k] != jnp.arange(n, dtype=order.dtype)[:, None, None]
     if spec.groups:
         g = jnp.asarray(np.asarray(spec.groups, np.int32))
-        keep &= ~((g[:, None] >= 0) & (g[jj] == g[:, None]))
-    run = jnp.cumsum(keep.astype(jnp.int32), axis=1)  # (N, M)
-    total = run[:, -1]
-    m = run.shape[1]
-    # slot t of row i holds the candidate at the first position where the running count is t + 1
-    want = jnp.arange(1, width + 1, dtype=jnp.int32)[None, :]
-    lo = jnp.zeros((n, width), jnp.int32)
-    hi = jnp.full((n, width), m, jnp.int32)
-    for _ in range(int(np.ceil(np.log2(m + 1)))):
-        mid = (lo + hi) // 2
-        below = jnp.take_along_axis(run, jnp.minimum(mid, m - 1), axis=1) < want
-        lo, hi = jnp.where(below, mid + 1, lo), jnp.where(below, hi, mid)
-    idx = jnp.where(want <= total[:, None], jnp.take_along_axis(j, jnp.minimum(lo, m - 1), axis=1), n)
+        keep &= ~((g[:, None, None] >= 0) & (g[order][k] == g[:, None, None]))
+    # rank of each kept candidate in its row, in candidate order: a cumulative count within each
+    # cell's C slots plus the kept count of the row's earlier cells. Why not one cumulative sum
+    # over the row's 27 C candidates (and a binary search of it per slot): XLA:CPU lowers a
+    # cumulative sum to a reduce-window whose cost grows with the window, so the two short ones
+    # plus one scatter cost about a fifth (measured on the loaded device slice)
+    inner = jnp.cumsum(keep.astype(jnp.int32), axis=2)  # (N, 27, C)
+    per_cell = inner[:, :, -1]
+    before = jnp.cumsum(per_cell, axis=1) - per_cell  # (N, 27)
+    total = jnp.sum(per_cell, axis=1)
+    rank = jnp.where(keep, inner - 1 + before[:, :, None], width)
+    dest = (jnp.arange(n, dtype=jnp.int32)[:, None, None] * (width + 1) + jnp.minimum(rank, width)).reshape(-1)
+    sorted_idx = jnp.full((n * (width + 1),), n, jnp.int32).at[dest].set(k.reshape(-1).astype(jnp.int32))
+    sorted_idx = sorted_idx.reshape(n, width + 1)[:, :width]
+    want = jnp.arange(width, dtype=jnp.int32)[None, :]
+    idx = jnp.where(want < total[:, None], order[jnp.minimum(sorted_idx, n - 1)], n)
     return idx.astype(jnp.int32), jnp.max(occupancy), jnp.max(total)
 
 
@@ -244,14 +249,16 @@ def remap_history(old_idx, new_idx, hist):
     n = old_idx.shape[0]
     if old_idx.shape[1] == 0 or new_idx.shape[1] == 0:  # an empty list: nothing to carry over
         return jax.tree_util.tree_map(lambda leaf: jnp.zeros(new_idx.shape + leaf.shape[2:], leaf.dtype), hist)
+    k_old = old_idx.shape[1]
     match = (old_idx[:, None, :] == new_idx[:, :, None]) & (new_idx[:, :, None] < n)  # (N, Kn, Ko)
-    # a partner sits in at most one old slot, so a gather of that slot (integer work) replaces a
-    # one-hot matrix product (float work per history channel); 2-3x cheaper on CPU
-    found = jnp.any(match, axis=-1)
-    src = jnp.argmax(match, axis=-1)
+    # a partner sits in at most one old slot, so the largest (slot + 1) over the matches names it
+    # (0: no match): one fused integer reduction, half the cost of any + argmax on CPU
+    src1 = jnp.max(jnp.where(match, jnp.arange(1, k_old + 1, dtype=jnp.int32), 0), axis=-1)  # (N, Kn)
+    found = src1 > 0
+    flat = (jnp.arange(n, dtype=jnp.int32)[:, None] * k_old + jnp.maximum(src1 - 1, 0)).reshape(-1)
 
     def move(leaf):
-        picked = jnp.take_along_axis(leaf, src.reshape(src.shape + (1,) * (leaf.ndim - 2)), axis=1)
+        picked = leaf.reshape((n * k_old,) + leaf.shape[2:])[flat].reshape(found.shape + leaf.shape[2:])
         return jnp.where(found.reshape(found.shape + (1,) * (leaf.ndim - 2)), picked, 0.0).astype(leaf.dtype)
 
     return jax.tree_util.tree_map(move, hist)

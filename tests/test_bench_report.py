@@ -21,7 +21,7 @@ def test_generated_section_comes_from_the_json_and_is_idempotent(tmp_path):
     assert once.count("<!-- generated:device -->") == 1 and "hand-written text" in once
     assert "| device_slice.json | 30 (built 39, reallocated on overflow) | 3000 | 19.40 |" in once
     assert "| device_slice_old.json |" in once and "132.0" in once
-    assert "is 68 % of the step" in once  # 92 / 7 / 19.4
+    assert "the rebuild, amortised over 7.0 steps, is 68 % of the step" in once  # 92 / 7 / 19.4
     assert bench_report.render(once, tmp_path) == once
 
 
@@ -32,3 +32,13 @@ def test_the_rebuild_comparison_is_printed_when_the_json_has_it(tmp_path):
     once = bench_report.render("# B\n", tmp_path)
     assert ("one rebuild takes 60.0 ms (`neighbours.rebuild_dense`) against 90.0 ms (jax-md's), and over 200 "
             "steps the list is rebuilt 5 times (parked slots not triggering) against 27") in once
+
+
+def test_the_history_remap_counts_into_the_rebuild_share_when_measured(tmp_path):
+    d = _bench(19.4, 92.0)
+    d["runs"][0]["remap_ms"] = 13.0
+    (tmp_path / "device_slice.json").write_text(json.dumps(d))
+    (tmp_path / "device_slice_old.json").write_text(json.dumps(_bench(23.4, 132.0)))
+    once = bench_report.render("# B\n", tmp_path)
+    assert "the rebuild and its history remap, amortised over 7.0 steps, are 77 % of the step" in once  # 105/7/19.4
+    assert "| 7.0 | 92.0 | 13.0 | 3.00 |" in once and "| 7.0 | 132.0 | not measured | 3.00 |" in once

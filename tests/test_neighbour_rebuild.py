@@ -1,5 +1,6 @@
-"""``neighbours.rebuild_dense`` against jax-md's own Dense cell-list rebuild, slot for slot, and
-the parked-slot trigger rule of ``neighbours._update_dense``.
+"""``neighbours.rebuild_dense`` against jax-md's own Dense cell-list rebuild, slot for slot, the
+parked-slot trigger rule of ``neighbours._update_dense``, and ``remap_history`` against a
+per-row dictionary.
 
 Cases: free and x-periodic boxes, with and without rigid-body groups, float32 and float64,
 inactive slots parked, and capacities too small (the overflow bits must be jax-md's).
@@ -12,7 +13,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxdem.neighbours import NeighbourSpec, rebuild_dense, search_positions
+from jaxdem.contact import ContactHistory
+from jaxdem.neighbours import NeighbourSpec, rebuild_dense, remap_history, search_positions
 
 
 def _case(n, periodic, grouped, dtype, seed=0, parked=0):
@@ -90,3 +92,35 @@ def test_parked_slots_do_not_trigger_and_new_ones_do():
     np.testing.assert_array_equal(np.asarray(update(step, nbrs).reference_position), np.asarray(step))
     small = pos.at[7, 2].add(0.49 * spec.skin)
     np.testing.assert_array_equal(np.asarray(update(small, nbrs).reference_position), np.asarray(pos))
+
+
+@pytest.mark.parametrize("k_old,k_new", [(9, 12), (12, 7), (10, 10)])
+def test_remap_history_follows_each_partner(k_old, k_new):
+    """Each new slot (i, t) holds the history the old list kept for the same pair (i, j), new
+    pairs and sentinel slots hold zeros: checked entry by entry against a dictionary per row,
+    with the lists' widths changing either way (a reallocation) and partners reordered."""
+    n, rng = 300, np.random.default_rng(4)
+
+    def rows(k):
+        idx = np.full((n, k), n, np.int32)
+        for i in range(n):
+            m = rng.integers(0, k + 1)
+            idx[i, :m] = rng.choice(np.delete(np.arange(40), i % 40), m, replace=False) + 40 * (i // 40 > 3)
+        return idx
+
+    old, new = rows(k_old), rows(k_new)
+    new[:50, :3] = old[:50, :3][:, ::-1]  # guaranteed survivors, in a new order
+    hist = ContactHistory(shear=jnp.asarray(rng.normal(size=(n, k_old, 3))), touching=jnp.asarray(rng.random((n, k_old))),
+                          impact_speed=jnp.asarray(rng.random((n, k_old))), max_overlap=jnp.asarray(rng.random((n, k_old))))
+    got = jax.jit(remap_history)(jnp.asarray(old), jnp.asarray(new), hist)
+    survivors = 0
+    for leaf_old, leaf_new in zip(hist, got):
+        want = np.zeros(leaf_new.shape)
+        for i in range(n):
+            slot = {int(j): t for t, j in enumerate(old[i]) if j < n}
+            for t, j in enumerate(new[i]):
+                if j < n and int(j) in slot:
+                    want[i, t] = np.asarray(leaf_old)[i, slot[int(j)]]
+                    survivors += 1
+        np.testing.assert_array_equal(np.asarray(leaf_new), want)
+    assert survivors >= 4 * 150
