@@ -25,9 +25,7 @@ and EDEM) is read from the packaged jaxdem/data/measured_prototype.csv.
 """
 from __future__ import annotations
 
-import csv
 import math
-from importlib import resources
 
 import numpy as np
 
@@ -58,12 +56,11 @@ def name_of(d: dict, plan: int) -> str:
 
 
 def paper_centre_g1() -> dict:
-    """The paper's G1 (percent) at the centre point: {'prototype': ..., 'EDEM': ...}."""
-    with resources.files("jaxdem.data").joinpath("measured_prototype.csv").open() as f:
-        rows = list(csv.DictReader(f))
-    at = lambda r: (float(r["A_rpm"]), float(r["B_mm"]), float(r["C_deg"])) == tuple(CENTRE.values())
-    pick = {"prototype_test": "prototype", "paper_simulation": "EDEM"}
-    return {pick[r["source"]]: float(r["G1_impurity_pct"]) for r in rows if r["source"] in pick and at(r)}
+    """The paper's G1 (percent) at the centre point: {'prototype': ..., 'EDEM': ...}
+    (``jaxdem.device.report.paper_centre``, Table 5)."""
+    from jaxdem.device.report import paper_centre  # the report imports this module
+    pc = paper_centre()
+    return {"prototype": pc["prototype_G1"], "EDEM": pc["table5_edem_G1"]}
 
 
 def strict_outcomes(res: dict) -> dict:

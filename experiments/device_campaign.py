@@ -14,9 +14,9 @@ from __future__ import annotations
 import argparse
 import sys
 
+from jaxdem.device.report import CENTRE
 from jaxdem.device.runner import Case, campaign
 
-CENTRE = (110.0, 3.0, 5.0)
 SWEEPS = [(70.0, 3.0, 5.0), (150.0, 3.0, 5.0), (110.0, 1.0, 5.0), (110.0, 5.0, 5.0), (110.0, 3.0, 0.0),
           (110.0, 3.0, 10.0)]
 

@@ -23,11 +23,9 @@ Table 5 gives 3.90 % for the same simulation the Table 8 centre runs give 4.97 %
 """
 from __future__ import annotations
 
-import csv
 import dataclasses
 import json
 import math
-from importlib import resources
 from pathlib import Path
 
 import jax.numpy as jnp
@@ -36,32 +34,20 @@ import numpy as np
 from design import calibrate
 from ..errors import ConfigError
 from .outcomes import g2_at_scale
-
-CENTRE = (110.0, 3.0, 5.0)
-
+from .report import CENTRE, design_of, paper_centre
 
 def paper_targets() -> dict:
-    """Table 8's centre runs (13-17): G1, G2 mean and sd (percent), with Table 5's G1."""
-    d = resources.files("jaxdem") / "data"
-    with (d / "table8_box_behnken.csv").open() as f:
-        rows = [r for r in csv.DictReader(f) if float(r["A"]) == 0 and float(r["B"]) == 0 and float(r["C"]) == 0]
-    g1 = np.array([float(r["G1_impurity_pct"]) for r in rows])
-    g2 = np.array([float(r["G2_scratch_pct"]) for r in rows])
-    with (d / "measured_prototype.csv").open() as f:
-        t5 = [float(r["G1_impurity_pct"]) for r in csv.DictReader(f)
-              if r["source"] == "paper_simulation" and float(r["A_rpm"]) == 110 and float(r["B_mm"]) == 3]
+    """Table 8's centre runs (13-17): G1, G2 mean and sd (percent), with Table 5's G1
+    (``report.paper_centre``)."""
+    pc = paper_centre()
+    g1, g2 = np.array(pc["table8_G1"]), np.array(pc["table8_G2"])
     return {"G1": float(g1.mean()), "G1_sd": float(g1.std(ddof=1)), "G2": float(g2.mean()),
-            "G2_sd": float(g2.std(ddof=1)), "runs": len(rows), "table5_G1": t5[0] if t5 else None}
-
-
-def _design(r):
-    d = r["design"]
-    return (d["speed_rpm"], d["gap_mm"], d["angle_deg"])
+            "G2_sd": float(g2.std(ddof=1)), "runs": len(g1), "table5_G1": pc["table5_edem_G1"]}
 
 
 def centre_runs(records, keep=lambda r: True) -> list[dict]:
     """The centre records ``keep`` accepts, sorted by plan."""
-    return sorted((r for r in records if _design(r) == CENTRE and keep(r)), key=lambda r: r["design"]["plan"])
+    return sorted((r for r in records if design_of(r) == CENTRE and keep(r)), key=lambda r: r["design"]["plan"])
 
 
 def _loads(r):

@@ -29,7 +29,10 @@ def load(run_dir) -> list[dict]:
 
 
 def paper_centre() -> dict:
-    """The paper's centre G1, G2 (percent) from the packaged Table 8 and prototype CSVs."""
+    """The paper's centre (110 r/min, 3 mm, 5 deg) from the packaged Table 8 and prototype CSVs:
+    Table 8's centre runs' G1 and G2 (lists, percent), Table 5's EDEM and prototype G1. The one
+    reader of these rows (``calibration.paper_targets`` and ``design.sweeps.paper_centre_g1``
+    summarise it)."""
     import csv
     from importlib import resources
     d = resources.files("jaxdem") / "data"
@@ -39,12 +42,13 @@ def paper_centre() -> dict:
     g2 = [float(r["G2_scratch_pct"]) for r in rows]
     with (d / "measured_prototype.csv").open() as f:
         proto = {r["source"]: float(r["G1_impurity_pct"]) for r in csv.DictReader(f)
-                 if float(r["A_rpm"]) == 110 and float(r["B_mm"]) == 3}
+                 if (float(r["A_rpm"]), float(r["B_mm"]), float(r["C_deg"])) == CENTRE}
     return {"table8_G1": g1, "table8_G2": g2, "table5_edem_G1": proto.get("paper_simulation"),
             "prototype_G1": proto.get("prototype_test")}
 
 
-def _design(r):
+def design_of(r) -> tuple:
+    """A run record's design point ``(A r/min, B mm, C deg)``."""
     d = r["design"]
     return (d["speed_rpm"], d["gap_mm"], d["angle_deg"])
 
@@ -89,7 +93,7 @@ def _centre_g1(records, keep, key) -> dict:
     """``{key(r): [G1 product, ...]}`` over the centre records ``keep`` accepts."""
     by = {}
     for r in records:
-        if keep(r) and _design(r) == CENTRE and r.get("G1_product") is not None:
+        if keep(r) and design_of(r) == CENTRE and r.get("G1_product") is not None:
             by.setdefault(key(r), []).append(r["G1_product"])
     return by
 
@@ -150,7 +154,7 @@ def variants(records) -> list[dict]:
     feed's largest lag behind its plan (records that carry it)."""
     groups = {}
     for r in records:
-        if _design(r) == CENTRE and r["design"].get("time_s") == 1.0:
+        if design_of(r) == CENTRE and r["design"].get("time_s") == 1.0:
             groups.setdefault(_variant(r), []).append(r)
     out = []
     for key in sorted(groups, key=lambda k: tuple("" if v is None else str(v) for v in k)):
@@ -303,7 +307,7 @@ def prediction_section(records, model: dict | None, scale: float | None) -> dict
 
     rows, centre = [], {"G1": [], "G2": []}
     for t in _table8_rows():
-        runs = [r for r in at if _design(r) == t["design"]]
+        runs = [r for r in at if design_of(r) == t["design"]]
         g1s = [r["G1_product"] for r in runs if r.get("G1_product") is not None]
         g2s = [v for v in (g2(r) for r in runs) if v is not None]
         if t["coded"] == (0.0, 0.0, 0.0):
@@ -346,7 +350,7 @@ def prediction_section(records, model: dict | None, scale: float | None) -> dict
 
 def sections(records) -> dict:
     """The report's tables as data (what the prose and the figures are made of)."""
-    centre = [r for r in records if _design(r) == CENTRE and _baseline(r)]
+    centre = [r for r in records if design_of(r) == CENTRE and _baseline(r)]
     scan = {}
     for r in centre:
         scan.setdefault(_strength(r), []).append(r)
@@ -371,7 +375,7 @@ def sections(records) -> dict:
         at = [r for r in records if _production(r) and _model(r) == key]
         res = {}
         for r in at:
-            a, b, c = _design(r)
+            a, b, c = design_of(r)
             res[sweeps_mod.name_of({"speed": a, "gap": b, "angle": c}, r["design"]["plan"])] = {
                 "G1": r.get("G1_product"), "G2": r.get("G2_product"), "axial_speed": r.get("axial_speed_m_s")}
         plans = sorted({r["design"]["plan"] for r in at})
@@ -390,13 +394,13 @@ def sections(records) -> dict:
                     m, sd, n = _stats(sweeps_mod.values_at(res, d, plans, key))
                     row[key] = {"mean": m, "sd": sd, "n": n}
                 out["sweep_points"].append(row)
-        out["axial"] = [{"angle": _design(r)[2], "plan": r["design"]["plan"], "axial_speed_m_s": r.get("axial_speed_m_s")}
-                        for r in at if _design(r)[:2] == CENTRE[:2]]
+        out["axial"] = [{"angle": design_of(r)[2], "plan": r["design"]["plan"], "axial_speed_m_s": r.get("axial_speed_m_s")}
+                        for r in at if design_of(r)[:2] == CENTRE[:2]]
     base = {(_strength(r), r["design"]["plan"]): r for r in centre}
     out["sensitivity"] = []
     for r in records:
         k = r["design"].get("cohesion_scale")
-        if k is None or _design(r) != CENTRE:
+        if k is None or design_of(r) != CENTRE:
             continue
         ref = base.get((_strength(r), r["design"]["plan"]))
         out["sensitivity"].append({"cohesion_scale": k, "strength_Pa": _strength(r), "plan": r["design"]["plan"],
@@ -408,7 +412,7 @@ def sections(records) -> dict:
     out["predictions"] = prediction_section(records, model, scratch["value"] if scratch else None)
     out["variants"] = variants(records)
     out["holes"] = []
-    axial = [r for r in records if r.get("config") == "slice-axial" and _design(r) == CENTRE
+    axial = [r for r in records if r.get("config") == "slice-axial" and design_of(r) == CENTRE
              and r["design"].get("cohesion_scale") is None]
     for r in sorted(axial, key=lambda r: (_strength(r), r["design"]["plan"])):
         ref = base.get((_strength(r), r["design"]["plan"]))
@@ -663,7 +667,7 @@ def figures(records, out_dir) -> dict:
         fig.savefig(out_dir / "g1_vs_strength.png", dpi=120)
         plt.close(fig)
         made["G1 against flesh bond strength"] = "g1_vs_strength.png"
-    centre = [r for r in records if _design(r) == CENTRE and r["design"].get("time_s") == 1.0]
+    centre = [r for r in records if design_of(r) == CENTRE and r["design"].get("time_s") == 1.0]
     if centre:
         fig, axs = plt.subplots(1, 2, figsize=(9, 3.5))
         for r in centre:
