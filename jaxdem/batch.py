@@ -23,8 +23,8 @@ tested against the members' own sequential runs) and the segment is re-run from 
 ``engine.check`` (non-finite values, escaped particles) raises naming the member.
 
 Cost under ``vmap``: a ``lax.cond`` runs both branches, so each step rebuilds the neighbour list
-and evaluates every compaction level of the pair stage. A batch on one CPU is therefore slower
-than the same runs one after another; it pays where the devices are many (GPUs, hosts).
+and evaluates every compaction level of the pair stage: a batch does more work per member than
+the same runs one after another (not measured yet); it is meant for many devices (GPUs, hosts).
 """
 from __future__ import annotations
 
