@@ -179,13 +179,15 @@ def rebuild_dense(spec: NeighbourSpec, position, cell_capacity: int, width: int)
     valid = r < cn
     k = jnp.minimum(c0 + r, n - 1)  # (N, 27, C) position in the sorted order
     # candidates are read from the cell-sorted copies (neighbouring cells are near in memory);
-    # the particle index order[k] is looked up for the kept ones only
+    # the particle index order[k] is looked up for the kept ones only: the self test compares
+    # sorted positions (i sits at sorted position rank_i) and the body test sorted bodies
     sorted_pos = position[order]
+    rank_i = jnp.zeros((n,), order.dtype).at[order].set(jnp.arange(n, dtype=order.dtype))
     d = [position[:, a][:, None, None] - sorted_pos[:, a][k] for a in range(3)]
     if spec.period:
         d[0] = d[0] - spec.period * jnp.round(d[0] / spec.period)
     keep = valid & (d[0] * d[0] + d[1] * d[1] + d[2] * d[2] < cutoff_sq)
-    keep &= order[k] != jnp.arange(n, dtype=order.dtype)[:, None, None]
+    keep &= k != rank_i[:, None, None]
     if spec.groups:
         g = jnp.asarray(np.asarray(spec.groups, np.int32))
         keep &= ~((g[:, None, None] >= 0) & (g[order][k] == g[:, None, None]))
