@@ -46,10 +46,15 @@ def jkr_contact_radius(delta, gamma, r_eff, e_eff):
     # nested safe_sqrt: (R* max(delta, 0))^(1/4) has an infinite slope at 0 (nan gradients).
     cs, ds, rs, xcs = (lax.stop_gradient(v) for v in (c, delta, r_eff, x_c))
     x = safe_sqrt(safe_sqrt(rs * ds)) + (cs * rs) ** (1.0 / 3.0)
-    for _ in range(NEWTON_ITERATIONS):
+
+    def newton(_, x):
         f = x ** 4 / rs - cs * x - ds
         fp = 4.0 * x ** 3 / rs - cs
-        x = x - f / jnp.where(fp > 0, fp, 1.0) * (fp > 0)
+        return x - f / jnp.where(fp > 0, fp, 1.0) * (fp > 0)
+
+    # A loop, not 30 unrolled copies: XLA:CPU took ~10 s to compile the unrolled chain inside the
+    # pair law (the device's contact stage), ~0.1 s per copy.
+    x = lax.fori_loop(0, NEWTON_ITERATIONS, newton, x)
     x = jnp.maximum(x, xcs)
     f = x ** 4 / r_eff - c * x - delta
     fp = 4.0 * x ** 3 / r_eff - c
