@@ -193,36 +193,46 @@ def pair_forces(law, p: Particles, materials, idx, hist: ContactHistory, exclude
 
 
 def wall_forces(law, walls: tuple, p: Particles, materials, hist: ContactHistory, time, dt):
-    """Forces (N, 3), torques (N, 3) from all walls; new history (N, W); total force on each wall (W, 3)."""
+    """Forces (N, 3), torques (N, 3) from all walls; new history (N, W); total force on each wall (W, 3).
+
+    Each wall's contact frame (distance, normal, surface velocity) comes from its own shape; the
+    contact law then runs once over the stacked (W, N) inputs, so it is compiled once however many
+    walls there are (one copy per wall cost ~1.3 s of XLA:CPU compile each). Per-wall forces are
+    summed in wall order, as a loop over the walls would."""
     if not walls:
         z = jnp.zeros_like(p.pos)
         return z, z, hist, jnp.zeros((0, 3), p.pos.dtype)
     E, nu = materials.youngs, materials.poisson
-    forces, torques, hists, on_wall = [], [], [], []
-    for k, wall in enumerate(walls):
-        d, n, vw = jax.vmap(lambda x: wall_contact_frame(wall, x, time))(p.pos)
-        overlap = p.radius - d
-        arm = p.radius - overlap
-        vc = p.vel + jnp.cross(p.angvel, -arm[:, None] * n) - vw
-        w_wall = wall.motion.omega * wall.motion.axis
-        mw = wall.material
-        mi = p.material
-        shape = overlap.shape
-        ci = ContactInput(
-            normal=n, overlap=overlap, velocity=vc, omega_rel=p.angvel - w_wall, arm_i=arm,
-            arm_j=jnp.zeros(shape, overlap.dtype), radius_i=p.radius, radius_j=jnp.full(shape, jnp.inf, overlap.dtype),
-            r_eff=p.radius, m_eff=p.mass, e_eff=effective_youngs(E[mi], nu[mi], E[mw], nu[mw]),
-            g_eff=effective_shear(E[mi], nu[mi], E[mw], nu[mw]), restitution=materials.restitution[mi, mw],
-            friction=materials.friction[mi, mw], rolling_friction=materials.rolling_friction[mi, mw],
-            surface_energy=materials.surface_energy[mi, mw], dt=jnp.full(shape, dt, overlap.dtype))
-        h = jax.tree_util.tree_map(lambda a: a[:, k], hist)
-        out = jax.vmap(law)(ci, h)
-        act = p.active[:, None]
-        f = jnp.where(act, out.force, 0.0)
-        forces.append(f)
-        torques.append(jnp.where(act, out.torque[:, 0, :], 0.0))
-        hists.append(jax.tree_util.tree_map(
-            lambda a: jnp.where(p.active.reshape((-1,) + (1,) * (a.ndim - 1)), a, 0.0), out.history))
-        on_wall.append(-jnp.sum(f, axis=0))
-    new_hist = jax.tree_util.tree_map(lambda *a: jnp.stack(a, axis=1), *hists)
-    return sum(forces), sum(torques), new_hist, jnp.stack(on_wall)
+    frames = [jax.vmap(lambda x, w=wall: wall_contact_frame(w, x, time))(p.pos) for wall in walls]
+    d = jnp.stack([f[0] for f in frames])                                 # (W, N)
+    n = jnp.stack([f[1] for f in frames])                                 # (W, N, 3)
+    vw = jnp.stack([f[2] for f in frames])                                # (W, N, 3)
+    w_wall = jnp.stack([wall.motion.omega * wall.motion.axis for wall in walls])   # (W, 3)
+    mw = jnp.asarray([wall.material for wall in walls], jnp.int32)[:, None]        # (W, 1)
+    mi = p.material[None, :]                                              # (1, N)
+    overlap = p.radius[None] - d
+    arm = p.radius[None] - overlap
+    vc = p.vel[None] + jnp.cross(p.angvel[None], -arm[..., None] * n) - vw
+    shape = overlap.shape
+    full = lambda a: jnp.broadcast_to(a, shape)
+    ci = ContactInput(
+        normal=n, overlap=overlap, velocity=vc, omega_rel=p.angvel[None] - w_wall[:, None, :], arm_i=arm,
+        arm_j=jnp.zeros(shape, overlap.dtype), radius_i=full(p.radius[None]),
+        radius_j=jnp.full(shape, jnp.inf, overlap.dtype), r_eff=full(p.radius[None]), m_eff=full(p.mass[None]),
+        e_eff=effective_youngs(E[mi], nu[mi], E[mw], nu[mw]), g_eff=effective_shear(E[mi], nu[mi], E[mw], nu[mw]),
+        restitution=materials.restitution[mi, mw], friction=materials.friction[mi, mw],
+        rolling_friction=materials.rolling_friction[mi, mw], surface_energy=materials.surface_energy[mi, mw],
+        dt=jnp.full(shape, dt, overlap.dtype))
+    ci = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, shape + a.shape[2:]) if a.ndim >= 2 else a, ci)
+    h = jax.tree_util.tree_map(lambda a: jnp.swapaxes(a, 0, 1), hist)   # (W, N, ...)
+    out = jax.vmap(jax.vmap(law))(ci, h)
+    act = p.active[None, :, None]
+    f = jnp.where(act, out.force, 0.0)                                    # (W, N, 3)
+    t = jnp.where(act, out.torque[:, :, 0, :], 0.0)
+    new_hist = jax.tree_util.tree_map(
+        lambda a: jnp.swapaxes(jnp.where(p.active.reshape((1, -1) + (1,) * (a.ndim - 2)), a, 0.0), 0, 1),
+        out.history)
+    force, torque = 0, 0
+    for k in range(len(walls)):  # the sum in wall order (bit-identical to summing per-wall results)
+        force, torque = force + f[k], torque + t[k]
+    return force, torque, new_hist, -jnp.sum(f, axis=1)

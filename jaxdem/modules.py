@@ -278,6 +278,7 @@ def with_exclusions(system: System, state: State) -> State:
 
 
 @jax.jit
+@jax.jit  # once per case structure: evaluated eagerly, every op compiled on its own (~0.1 s each)
 def module_loads(system: System, state: State, base: State) -> State:
     """``base`` (the engine's contact + gravity evaluation of ``state``) with every module's loads
     added (``loads`` with ``ctx.advance`` False): the forces the first half kick needs."""

@@ -461,6 +461,10 @@ def device_update(system: System, state: State) -> State:
     return modules.after(system, state)
 
 
+# one compilation per case structure: evaluated eagerly every stage's ops compiled on their own
+_device_update_jit = jax.jit(device_update)
+
+
 def check_balance(system: System, state: State) -> None:
     """Host check: SimulationError naming the step and the counts if the balance ever failed."""
     ds = device_state(system, state)
@@ -659,7 +663,7 @@ def build_custom(config: SeparatorConfig, particles, materials: MaterialTable, s
         pair_law=hertz_mindlin_jkr(), wall_law=hertz_mindlin(smoothing=config.smoothing), domain=_domain(dims),
         skin=config.skin, modules=((MODULE, dp),), period=dims.length if dims.periodic else 0.0)
     # Spheres active from the start are fed at step 0.
-    state = device_update(system, state)
+    state = _device_update_jit(system, state)
     return Separator(config=config, design=design, system=system, state=state, step=device_step, mixture=None,
                      dims=dims)
 
