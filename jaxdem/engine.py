@@ -291,11 +291,15 @@ def _segment(system: System, state: State, n: int, step_fn=step, observe=None):
     return lax.scan(body, state, None, length=n)
 
 
+# on the host after an overflow: op by op, each of its ~60 ops was compiled on its own
+_remap_history_jit = jax.jit(remap_history)
+
+
 def reallocate(system: System, state: State, extra_capacity: int = 0) -> State:
     """A new, larger neighbour list for ``state`` with the pair history moved onto it."""
     p = state.particles
     nbrs = system.allocate(search_positions(p.pos, p.active, system.lo, system.park), extra_capacity=extra_capacity)
-    hist = remap_history(state.nbrs.idx, nbrs.idx, state.pair_hist)
+    hist = _remap_history_jit(state.nbrs.idx, nbrs.idx, state.pair_hist)
     return replace(state, nbrs=nbrs, pair_hist=hist)
 
 

@@ -77,9 +77,10 @@ CANDIDATES = ["thornton_plastic", "kuwabara_kono", "microslip"]
 _cache = {}
 
 
-def analysed(scale):
-    """Baseline data (e = 0.7, mu = 0.3), one value per condition, stated sd x ``scale``."""
-    if scale not in _cache:
+def analysed(scale, candidates=tuple(CANDIDATES)):
+    """Baseline data (e = 0.7, mu = 0.3), one value per condition, stated sd x ``scale``; the
+    workflow tries ``candidates``."""
+    if (scale, candidates) not in _cache:
         design = parse_rows(format_csv([dict(c, normal_restitution=0.5) for c in CONDS]))["impact"]
         truth = simulate(design, baseline_law(), dict(restitution=0.7, friction=0.3, rolling_friction=0.0), OUT)
         g = np.arange(len(CONDS))
@@ -88,9 +89,9 @@ def analysed(scale):
         rows = [dict(c, normal_restitution=float(y[i, 0]), normal_restitution_sd=float(sd[i, 0] * scale),
                      tangential_restitution=float(y[i, 1]), tangential_restitution_sd=float(sd[i, 1] * scale))
                 for i, c in enumerate(CONDS)]
-        res = discrepancy(parse_rows(format_csv(rows))["impact"], Baseline(), candidates=CANDIDATES)
-        _cache[scale] = (res, to_json(res))
-    return _cache[scale]
+        res = discrepancy(parse_rows(format_csv(rows))["impact"], Baseline(), candidates=list(candidates))
+        _cache[scale, candidates] = (res, to_json(res))
+    return _cache[scale, candidates]
 
 
 @pytest.mark.slow  # 63 s
@@ -105,10 +106,14 @@ def test_honest_stated_uncertainties_give_none():
     json.dumps(js, allow_nan=False)  # strict JSON
 
 
-def test_uncertainties_ten_times_too_small_are_unexplained_and_the_report_says_why():
-    _, honest = analysed(1.0)
-    res, js = analysed(0.1)
+@pytest.mark.parametrize("candidates", [(), pytest.param(tuple(CANDIDATES), marks=pytest.mark.slow)])
+def test_uncertainties_ten_times_too_small_are_unexplained_and_the_report_says_why(candidates):
+    """Default suite: the baseline alone (no candidate can remove the misfit then, so this checks
+    the noise model and the reason); -m slow: with the three candidates, none of which may."""
+    _, honest = analysed(1.0, candidates)
+    res, js = analysed(0.1, candidates)
     assert js["verdict"] == "unexplained" and js["cause"] is None
+    assert len(js["candidates"]) == len(candidates)
     # the same data: the fitted values do not depend on a common scale of the uncertainties
     assert js["params"]["restitution"] == pytest.approx(honest["params"]["restitution"], rel=1e-6)
     ratio = js["baseline"]["residual_scatter"]
