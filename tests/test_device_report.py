@@ -143,3 +143,68 @@ def test_predictions_score_table8_points_and_judge_effects_against_the_centre_sc
     assert all(p["G2"][0] == pytest.approx(50.0) for p in pr["points"])
     md = report.markdown(recs)
     assert "## Predictions at Table 8's other 12 points" in md and "| 1 | 70 | 1 | 5 | 2 |" in md
+
+
+def test_rsm_on_the_runs_recovers_a_known_quadratic_and_writes_the_optimum(tmp_path, monkeypatch):
+    """Runs whose G1 and G2 are known quadratics of the coded factors at Table 8's 12 edge points
+    (one plan) and the centre (3 plans, +-0.25 about the intercept: the least-squares fit is then
+    the quadratic itself): the fitted coefficients equal the quadratic's to 1e-9; the optimum's
+    desirability is no lower than at any point of a 21^3 grid; rsm_optimum.json is what the
+    gradient optimiser reads as its reference. With a setting missing, nothing is fitted."""
+    from design.desirability import Goal, desirability, overall
+    from design.doe import natural_to_coded
+    from design.optimise import RANGES, load_reference
+    c1 = {"Intercept": 5.0, "A": 2.0, "B": -1.0, "C": 0.5, "A*B": 1.5, "A*C": 0.0, "B*C": -0.4,
+          "A^2": -0.7, "B^2": 0.3, "C^2": 0.2}
+    c2 = {"Intercept": 3.0, "A": -1.0, "B": 0.6, "C": 0.0, "A*B": 0.0, "A*C": 0.3, "B*C": 0.0,
+          "A^2": 0.5, "B^2": 0.0, "C^2": 0.4}
+
+    def quad(c, x):
+        a, b, cc = np.asarray(x, float).T
+        return (c["Intercept"] + c["A"] * a + c["B"] * b + c["C"] * cc + c["A*B"] * a * b + c["A*C"] * a * cc
+                + c["B*C"] * b * cc + c["A^2"] * a ** 2 + c["B^2"] * b ** 2 + c["C^2"] * cc ** 2)
+    recs = [dict(_pulp_rec(110, 3, 5, p, 5.0 + e, loads=[0.0, 1e3]), G2_test=3.0 + e)
+            for p, e in enumerate((-0.25, 0.0, 0.25))]
+    for t in report._table8_rows():
+        if any(t["coded"]):
+            x = [t["coded"]]
+            recs.append(dict(_pulp_rec(*t["design"], 0, float(quad(c1, x)[0]), loads=[0.0, 1e3]),
+                             G2_test=float(quad(c2, x)[0])))
+    monkeypatch.setattr(report, "_g2_rescored", lambda r, scale: r["G2_test"])
+    sec = report.sections(recs)
+    rs = sec["rsm"]
+    assert rs["fitted"] and rs["runs"] == 15 and rs["centre_runs"] == 3 and rs["settings_run"] == 13
+    names = {"A*B": "AB", "A*C": "AC", "B*C": "BC", "A^2": "A^2", "B^2": "B^2", "C^2": "C^2"}
+    for k, c in (("G1", c1), ("G2", c2)):
+        got = rs["models"][k]["coefficients"]
+        for t, v in c.items():
+            key = t if t in got else next(g for g in got if g.replace("*", "").replace("^", "") ==
+                                          names.get(t, t).replace("*", "").replace("^", ""))
+            assert got[key] == pytest.approx(v, abs=1e-9), (k, t)
+        assert rs["models"][k]["df_pure_error"] == 2
+    lo = {k: min(r[k] for r in rs["table"]) for k in ("G1", "G2")}
+    hi = {k: max(r[k] for r in rs["table"]) for k in ("G1", "G2")}
+    goals = {k: Goal("min", lo[k], hi[k]) for k in lo}
+    rng = list(RANGES.values())
+    axes = np.meshgrid(*[np.linspace(a, b, 21) for a, b in rng], indexing="ij")
+    grid = np.stack([a.ravel() for a in axes], 1)
+    cx = natural_to_coded(grid, rng)
+    d_grid = overall([desirability(quad(c1, cx), goals["G1"]), desirability(quad(c2, cx), goals["G2"])], [1, 1])
+    o = rs["optimum"]
+    assert o["desirability"] >= d_grid.max() - 1e-12
+    xo = natural_to_coded(np.array([[o["A"], o["B"], o["C"]]]), rng)
+    assert o["G1"] == pytest.approx(float(quad(c1, xo)[0]), rel=1e-9)
+    md = report.markdown(recs)
+    assert "## The paper's response-surface method on jaxdem's runs" in md
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    for r in recs:
+        (runs / f"{r['name']}.json").write_text(json.dumps(r))
+    monkeypatch.setattr(report, "figures", lambda records, out_dir: {})
+    report.write(runs, tmp_path)
+    ref, src = load_reference(tmp_path / "rsm_optimum.json")
+    assert ref == {f: pytest.approx(o[f], rel=1e-12) for f in "ABC"}
+    # a setting without a run: nothing is fitted, the report says how far it is
+    short = report.sections(recs[:-1])["rsm"]
+    assert not short["fitted"] and short["settings_run"] == 12
+    assert "Not fitted yet: 12 of Table 8's 13 settings" in report.markdown(recs[:-1])

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -214,7 +215,8 @@ def render_readme(doc: str, records) -> str:
     sec = sections(records)
     bodies = {"device-variants": "\n".join(variants_table(sec)),
               "device-calibration": "\n".join((calibration_lines(sec.get("calibration"))
-                                               + prediction_lines(sec.get("predictions")))[3:]
+                                               + prediction_lines(sec.get("predictions"))
+                                               + rsm_lines(sec.get("rsm")))[3:]
                                               or ["(no calibration in the records)"])}
     for name, body in bodies.items():
         block = f"<!-- generated:{name} -->\n{body}\n<!-- end:{name} -->"
@@ -284,6 +286,82 @@ def _effect(points, key, contrast):
     return float(e), float(np.sqrt(var))
 
 
+def _g2_rescored(r, scale):
+    """G2 (hard, product basis) of record ``r`` rescored at F0 = ``scale`` from its seed loads;
+    None without a scale or without seed loads."""
+    from .outcomes import g2_at_scale
+    from . import calibration as cal_mod
+    if scale is not None and r.get("seed_loads"):
+        loads, m = cal_mod._loads(r)
+        return float(g2_at_scale(loads, scale, m)["G2"])
+    return None
+
+
+def _at_model(records, model: dict):
+    key = (model["strength_Pa"], model["pulp_cohesion"], model["pulp_drain_m"])
+    return [r for r in records if _production(r) and _model(r) == key]
+
+
+def rsm_section(records, model: dict | None, scale: float | None) -> dict | None:
+    """The paper's response-surface method on jaxdem's own runs: every run of the model at
+    Table 8's 13 settings (each plan a run; the centre's plans are its replicates), a full
+    quadratic in coded A, B, C for G1 (product basis) and for G2 (rescored at F0 = ``scale``),
+    both untransformed, fitted by ``design.rsm.fit_rsm``; the desirability optimum
+    (``design.desirability.optimize``) with both responses minimised between the lowest and the
+    highest value jaxdem's runs gave -- the paper's own rule (Eq. 5, Table 8's observed bounds)
+    applied to jaxdem's table. None until all 13 settings have a run with G1 and G2 and there
+    are more runs than the 10 coefficients."""
+    if model is None or scale is None:
+        return None
+    from design.desirability import Goal, optimize
+    from design.doe import natural_to_coded
+    from design.optimise import FACTORS, RANGES, paper_rsm_optimum
+    from design.rsm import fit_rsm
+    at = _at_model(records, model)
+    points = list({t["design"]: t for t in _table8_rows()}.values())  # Table 8 repeats the centre 5 times
+    runs = []
+    for t in points:
+        for r in at:
+            if design_of(r) == t["design"] and r.get("G1_product") is not None:
+                g2 = _g2_rescored(r, scale)
+                if g2 is not None:
+                    runs.append({"design": t["design"], "coded": t["coded"], "plan": r["design"]["plan"],
+                                 "G1": float(r["G1_product"]), "G2": g2})
+    settings = {r["design"] for r in runs}
+    out = {"runs": len(runs), "settings_run": len(settings), "settings": len(points),
+           "centre_runs": sum(r["coded"] == (0.0, 0.0, 0.0) for r in runs)}
+    if len(settings) < len(points) or len(runs) <= 10:
+        return dict(out, fitted=False)
+    rng = list(RANGES.values())
+    x = np.array([r["coded"] for r in runs])
+    models, preds, goals = {}, {}, {}
+    ys = {k: np.array([r[k] for r in runs]) for k in ("G1", "G2")}
+    flat = [k for k, y in ys.items() if y.max() == y.min()]
+    if flat:  # a response with one value has no surface and no desirability range
+        return dict(out, fitted=False, constant=flat)
+    for k, y in ys.items():
+        m = fit_rsm(x, y, list(FACTORS), response=k)
+        models[k] = m
+        preds[k] = (lambda m: (lambda xn: m.predict(natural_to_coded(xn, rng))))(m)
+        goals[k] = Goal("min", float(y.min()), float(y.max()))
+    opt = optimize(preds, goals, rng, names=list(FACTORS))
+    paper = paper_rsm_optimum()
+    fits = {}
+    for k, m in models.items():
+        lof = m.anova.get("lack_of_fit")
+        fits[k] = {"r2": float(m.r2), "adj_r2": float(m.adj_r2),
+                   "pred_r2": float(m.pred_r2) if np.isfinite(m.pred_r2) else None,
+                   "p_model": m.anova["model"]["p"], "p_lack_of_fit": lof["p"] if lof else None,
+                   "df_pure_error": m.anova["pure_error"]["df"] if lof else 0,
+                   "coefficients": {t: v["estimate"] for t, v in m.coefficients().items()},
+                   "p": {t: v["p"] for t, v in m.coefficients().items()},
+                   "goal": {"low": goals[k].low, "high": goals[k].high}}
+    return dict(out, fitted=True, table=runs, models=fits,
+                optimum={**{f: opt[f] for f in FACTORS}, "G1": opt["G1"], "G2": opt["G2"],
+                         "desirability": opt["desirability"]},
+                paper_optimum={f: paper[f] for f in FACTORS}, scale_N=scale)
+
+
 def prediction_section(records, model: dict | None, scale: float | None) -> dict | None:
     """The 12 non-centre Table 8 points run with the provisional model: per point G1 (product)
     and G2 (rescored at the calibrated scale ``scale`` from each run's seed loads, product
@@ -294,17 +372,9 @@ def prediction_section(records, model: dict | None, scale: float | None) -> dict
     if model is None:
         return None
     from scipy.stats import spearmanr
-    from .outcomes import g2_at_scale
-    from . import calibration as cal_mod
-    key = (model["strength_Pa"], model["pulp_cohesion"], model["pulp_drain_m"])
-    at = [r for r in records if _production(r) and _model(r) == key]
+    at = _at_model(records, model)
 
-    def g2(r):
-        if scale is not None and r.get("seed_loads"):
-            loads, m = cal_mod._loads(r)
-            return float(g2_at_scale(loads, scale, m)["G2"])
-        return None
-
+    g2 = partial(_g2_rescored, scale=scale)
     rows, centre = [], {"G1": [], "G2": []}
     for t in _table8_rows():
         runs = [r for r in at if design_of(r) == t["design"]]
@@ -410,6 +480,7 @@ def sections(records) -> dict:
     out["calibration"] = calibration_section(records, model)
     scratch = out["calibration"].get("scratch")
     out["predictions"] = prediction_section(records, model, scratch["value"] if scratch else None)
+    out["rsm"] = rsm_section(records, model, scratch["value"] if scratch else None)
     out["variants"] = variants(records)
     out["holes"] = []
     axial = [r for r in records if r.get("config") == "slice-axial" and design_of(r) == CENTRE
@@ -528,6 +599,35 @@ def prediction_lines(pr: dict | None) -> list[str]:
     return lines
 
 
+def rsm_lines(rs: dict | None) -> list[str]:
+    """The report's response-surface section from ``rsm_section``'s data."""
+    if rs is None:
+        return []
+    lines = ["", "## The paper's response-surface method on jaxdem's runs", ""]
+    if not rs["fitted"] and rs.get("constant"):
+        return lines + [f"Not fitted: {', '.join(rs['constant'])} took one value in every run."]
+    if not rs["fitted"]:
+        return lines + [f"Not fitted yet: {rs['settings_run']} of Table 8's {rs['settings']} settings have a run with "
+                        f"G1 and G2 ({rs['runs']} runs; the full quadratic has 10 coefficients)."]
+    o, p = rs["optimum"], rs["paper_optimum"]
+    lines += [f"{rs['runs']} runs at Table 8's {rs['settings']} settings ({rs['centre_runs']} plans at the centre, "
+              f"one run at each other setting; the paper's design has 17 runs, 5 at the centre). Full quadratic in "
+              f"coded A, B, C, untransformed; G2 rescored at F0 = {rs['scale_N']:.4g} N.", "",
+              "| response | R² | adjusted R² | predicted R² | model p | lack-of-fit p (pure-error df) |",
+              "|---|---|---|---|---|---|"]
+    for k, m in rs["models"].items():
+        lines.append(f"| {k} | {_fmt(m['r2'], 3)} | {_fmt(m['adj_r2'], 3)} | {_fmt(m['pred_r2'], 3)} | "
+                     f"{_fmt(m['p_model'], 3)} | {_fmt(m['p_lack_of_fit'], 3)} ({m['df_pure_error']}) |")
+    lines += ["", "| optimum | A (r/min) | B (mm) | C (deg) | G1 % | G2 % | desirability |", "|---|---|---|---|---|---|---|",
+              f"| jaxdem's runs | {_fmt(o['A'])} | {_fmt(o['B'])} | {_fmt(o['C'])} | {_fmt(o['G1'])} | {_fmt(o['G2'])} | "
+              f"{_fmt(o['desirability'], 3)} |",
+              f"| paper (Table 8) | {_fmt(p['A'])} | {_fmt(p['B'])} | {_fmt(p['C'])} | | | |", "",
+              "Both responses minimised between the lowest and highest value of jaxdem's runs (the paper's rule with "
+              "its own table). Written to experiments/results/device/rsm_optimum.json, the reference the gradient "
+              "optimiser is checked against."]
+    return lines
+
+
 def markdown(records, figures: dict | None = None) -> str:
     """The report text; every number comes from ``records`` or the packaged paper tables."""
     sec = sections(records)
@@ -581,6 +681,7 @@ def markdown(records, figures: dict | None = None) -> str:
                          f"{_fmt(0.850 / v, 1)} s, against the paper's 1 s of simulated time.")
     lines += calibration_lines(sec.get("calibration"))
     lines += prediction_lines(sec.get("predictions"))
+    lines += rsm_lines(sec.get("rsm"))
     if sec.get("axial"):
         lines += ["", "## The bed's axial speed against C (provisional model)", "", "| C (deg) | plan | axial speed (m/s) |",
                   "|---|---|---|"]
@@ -762,5 +863,13 @@ def write(run_dir, out_dir) -> Path:
     figs = figures(records, out_dir)
     path = Path(out_dir) / "report.md"
     path.write_text(markdown(records, figs))
-    (Path(out_dir) / "report_data.json").write_text(json.dumps(sections(records), indent=1, allow_nan=False))
+    sec = sections(records)
+    (Path(out_dir) / "report_data.json").write_text(json.dumps(sec, indent=1, allow_nan=False))
+    rs = sec.get("rsm")
+    if rs and rs["fitted"]:
+        doc = {"optimum": {f: rs["optimum"][f] for f in "ABC"},
+               "source": "jaxdem.device.report.rsm_section on the records under " + str(run_dir),
+               **{k: rs[k] for k in ("runs", "centre_runs", "scale_N", "models", "paper_optimum")},
+               "predicted": {k: rs["optimum"][k] for k in ("G1", "G2", "desirability")}}
+        (Path(out_dir) / "rsm_optimum.json").write_text(json.dumps(doc, indent=1, allow_nan=False))
     return path
