@@ -625,6 +625,17 @@ def rsm_lines(rs: dict | None) -> list[str]:
               "Both responses minimised between the lowest and highest value of jaxdem's runs (the paper's rule with "
               "its own table). Written to experiments/results/device/rsm_optimum.json, the reference the gradient "
               "optimiser is checked against."]
+    weak = [k for k, m in rs["models"].items() if not (m["p_model"] is not None and m["p_model"] < 0.05)]
+    if weak:
+        lines += ["", f"Not significant at 0.05: the {' and '.join(weak)} model{'s' if len(weak) > 1 else ''} "
+                      f"(model p {', '.join(_fmt(rs['models'][k]['p_model'], 3) for k in weak)}); with one plan per "
+                      "edge setting the surface is not resolved beyond the plan-to-plan scatter, and the optimum "
+                      "moves with it."]
+    neg = [k for k in ("G1", "G2") if o[k] < 0]
+    if neg:
+        lines += ["", f"The quadratic predicts {' and '.join(f'{k} {_fmt(o[k])} %' for k in neg)} at the optimum: "
+                      "below zero, an extrapolation of the fitted surface, not a possible outcome (the lowest run "
+                      f"gave {_fmt(min(r[neg[0]] for r in rs['table']))} %)."]
     return lines
 
 
