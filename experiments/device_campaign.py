@@ -6,6 +6,7 @@ per run under ``--out`` so that an interrupted campaign resumes.
     python -m experiments.device_campaign --study sweeps --strength 2e4 --plans 0
     python -m experiments.device_campaign --study strength --strengths 2e4 --only 0/2   # share 0 of 2
     python -m experiments.device_campaign --study table8 --strength 5e3 --pulp-cohesion 0 --pulp-drain 0.01068 --plans 0,1
+    python -m experiments.device_campaign --study points --points "117.53,5,10;70,5,2.457" --strength 5e3 ...
 
 ``--only K/M`` runs every M-th case starting at K (two processes on two cores).
 """
@@ -21,8 +22,11 @@ SWEEPS = [(70.0, 3.0, 5.0), (150.0, 3.0, 5.0), (110.0, 1.0, 5.0), (110.0, 5.0, 5
           (110.0, 3.0, 10.0)]
 
 
-def cases(study, strengths, plans, time, config, cohesion=None, pulp_cohesion=None, pulp_drain=None):
+def cases(study, strengths, plans, time, config, cohesion=None, pulp_cohesion=None, pulp_drain=None, points=()):
     pulp = {"pulp_cohesion": pulp_cohesion, "pulp_drain": pulp_drain}
+    if study == "points":
+        return [Case(*d, plan=p, flesh_strength=strengths[0], time=time, config=config, **pulp)
+                for p in plans for d in points]
     if study == "cohesion":
         return [Case(*CENTRE, plan=p, flesh_strength=strengths[0], time=time, config=config, cohesion_scale=cohesion,
                      **pulp) for p in plans]
@@ -37,7 +41,7 @@ def cases(study, strengths, plans, time, config, cohesion=None, pulp_cohesion=No
     if study == "table8":
         return [Case(*d, plan=p, flesh_strength=strengths[0], time=time, config=config, **pulp)
                 for p in plans for d in table8_points()]
-    raise SystemExit(f"error: --study: one of strength, centre, sweeps, cohesion, table8, got {study!r}")
+    raise SystemExit(f"error: --study: one of strength, centre, sweeps, cohesion, table8, points, got {study!r}")
 
 
 def table8_points() -> list[tuple]:
@@ -47,9 +51,31 @@ def table8_points() -> list[tuple]:
     return [t["design"] for t in _table8_rows() if any(t["coded"])]
 
 
+def parse_points(text: str) -> list[tuple]:
+    """``"A,B,C;A,B,C"`` -> [(A, B, C), ...] inside the paper's factor ranges (``design.optimise.RANGES``);
+    anything else exits naming ``--points`` and the allowed ranges."""
+    from design.optimise import RANGES
+    out = []
+    for part in (q for q in text.split(";") if q.strip()):
+        try:
+            d = tuple(float(v) for v in part.split(","))
+        except ValueError:
+            d = ()
+        if len(d) != 3:
+            raise SystemExit(f"error: --points: {part!r} is not A,B,C (three numbers)")
+        for v, (f, (lo, hi)) in zip(d, RANGES.items()):
+            if not lo <= v <= hi:
+                raise SystemExit(f"error: --points: {f} = {v:g} outside [{lo:g}, {hi:g}]")
+        out.append(d)
+    if not out:
+        raise SystemExit("error: --points: give at least one design A,B,C")
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--study", required=True, choices=("strength", "centre", "sweeps", "cohesion", "table8"))
+    ap.add_argument("--study", required=True, choices=("strength", "centre", "sweeps", "cohesion", "table8", "points"))
+    ap.add_argument("--points", default="", help='points study: designs "A,B,C;A,B,C" (r/min, mm, deg)')
     ap.add_argument("--cohesion", type=float, default=0.0, help="cohesion study: x Table 3's flesh JKR surface energy")
     ap.add_argument("--strengths", "--strength", default="2e5", help="flesh bond strength(s) sigma_c = tau_c, Pa")
     ap.add_argument("--plans", default="0", help="mixture plans, comma separated")
@@ -65,7 +91,8 @@ def main(argv=None) -> int:
     strengths = [float(s) for s in a.strengths.split(",")]
     plans = [int(p) for p in a.plans.split(",")]
     k, m = (int(v) for v in a.only.split("/"))
-    todo = cases(a.study, strengths, plans, a.time, a.config, a.cohesion, a.pulp_cohesion, a.pulp_drain)[k::m]
+    points = parse_points(a.points) if a.study == "points" else ()
+    todo = cases(a.study, strengths, plans, a.time, a.config, a.cohesion, a.pulp_cohesion, a.pulp_drain, points)[k::m]
     campaign(todo, a.out)
     return 0
 

@@ -46,3 +46,16 @@ def test_table8_study_is_the_twelve_non_centre_box_behnken_points_in_table_order
         assert len(corners) == 4
     todo = cases("table8", [5e3], [0, 1], None, "slice-closed", None, 0.0, 0.01068)
     assert len(todo) == 24 and [c.plan for c in todo[:12]] == [0] * 12  # plan 0 of every point first
+
+
+def test_points_study_runs_the_given_designs_and_refuses_a_point_outside_the_ranges():
+    from experiments.device_campaign import parse_points
+    pts = parse_points("117.53,5,10; 70,5,2.457")
+    assert pts == [(117.53, 5.0, 10.0), (70.0, 5.0, 2.457)]
+    todo = cases("points", [5e3], [0, 1], None, "slice-closed", points=pts)
+    assert [(c.speed, c.gap, c.angle, c.plan) for c in todo] == [(117.53, 5.0, 10.0, 0), (70.0, 5.0, 2.457, 0),
+                                                                (117.53, 5.0, 10.0, 1), (70.0, 5.0, 2.457, 1)]
+    with pytest.raises(SystemExit, match=r"--points: A = 160 outside \[70, 150\]"):
+        parse_points("160,3,5")
+    with pytest.raises(SystemExit, match="three numbers"):
+        parse_points("110,3")
