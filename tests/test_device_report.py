@@ -196,6 +196,15 @@ def test_rsm_on_the_runs_recovers_a_known_quadratic_and_writes_the_optimum(tmp_p
     assert o["G1"] == pytest.approx(float(quad(c1, xo)[0]), rel=1e-9)
     md = report.markdown(recs)
     assert "## The paper's response-surface method on jaxdem's runs" in md
+    # a run at the prototype's setting (off Table 8) is scored against the surface and the prototype
+    proto = dict(_pulp_rec(117.53, 5, 10, 0, 6.5, loads=[0.0, 1e3]), G2_test=2.0)
+    chk = report.sections(recs + [proto])["rsm"]
+    assert chk["runs"] == 15 and len(chk["checks"]) == 1
+    c = chk["checks"][0]
+    xp = natural_to_coded(np.array([[117.53, 5.0, 10.0]]), rng)
+    assert c["G1"] == 6.5 and c["rsm_G1"] == pytest.approx(float(quad(c1, xp)[0]), rel=1e-9)
+    assert c["prototype_G1"] == 5.71 and c["prototype_G2"] == 2.91
+    assert "| 117.53 | 5 | 10 | 0 | 6.50 |" in report.markdown(recs + [proto])
     runs = tmp_path / "runs"
     runs.mkdir()
     for r in recs:

@@ -346,6 +346,22 @@ def rsm_section(records, model: dict | None, scale: float | None) -> dict | None
         goals[k] = Goal("min", float(y.min()), float(y.max()))
     opt = optimize(preds, goals, rng, names=list(FACTORS))
     paper = paper_rsm_optimum()
+    # runs away from Table 8's settings (the prototype point, the optimum's confirmation run):
+    # what the runs gave, what this surface predicted there, what the paper measured there
+    from ..reports import _read, _setting
+    measured = {_setting(q): q for q in _read("measured_prototype.csv") if q["source"] == "prototype_test"}
+    settings_8 = {t["design"] for t in points}
+    checks = []
+    for r in sorted((r for r in at if design_of(r) not in settings_8 and r.get("G1_product") is not None),
+                    key=lambda r: (design_of(r), r["design"]["plan"])):
+        d = design_of(r)
+        q = measured.get(tuple(float(v) for v in d))
+        num = lambda v: float(v) if v not in (None, "") else None
+        checks.append({"design": d, "plan": r["design"]["plan"], "G1": float(r["G1_product"]),
+                       "G2": _g2_rescored(r, scale),
+                       "rsm_G1": float(preds["G1"](np.array([d]))[0]), "rsm_G2": float(preds["G2"](np.array([d]))[0]),
+                       "prototype_G1": num(q["G1_impurity_pct"]) if q else None,
+                       "prototype_G2": num(q["G2_scratch_pct"]) if q else None})
     fits = {}
     for k, m in models.items():
         lof = m.anova.get("lack_of_fit")
@@ -359,7 +375,7 @@ def rsm_section(records, model: dict | None, scale: float | None) -> dict | None
     return dict(out, fitted=True, table=runs, models=fits,
                 optimum={**{f: opt[f] for f in FACTORS}, "G1": opt["G1"], "G2": opt["G2"],
                          "desirability": opt["desirability"]},
-                paper_optimum={f: paper[f] for f in FACTORS}, scale_N=scale)
+                paper_optimum={f: paper[f] for f in FACTORS}, scale_N=scale, checks=checks)
 
 
 def prediction_section(records, model: dict | None, scale: float | None) -> dict | None:
@@ -625,6 +641,16 @@ def rsm_lines(rs: dict | None) -> list[str]:
               "Both responses minimised between the lowest and highest value of jaxdem's runs (the paper's rule with "
               "its own table). Written to experiments/results/device/rsm_optimum.json, the reference the gradient "
               "optimiser is checked against."]
+    if rs.get("checks"):
+        lines += ["", "Runs away from Table 8's settings, against this surface's prediction and the paper's prototype:", "",
+                  "| A | B | C | plan | G1 % | surface G1 % | prototype G1 % | G2 % | surface G2 % | prototype G2 % |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
+        for c in rs["checks"]:
+            a, b, cc = c["design"]
+            lines.append(f"| {a:g} | {b:g} | {cc:g} | {c['plan']} | {_fmt(c['G1'])} | {_fmt(c['rsm_G1'])} | "
+                         f"{_fmt(c['prototype_G1']) if c['prototype_G1'] is not None else 'not measured'} | "
+                         f"{_fmt(c['G2'])} | {_fmt(c['rsm_G2'])} | "
+                         f"{_fmt(c['prototype_G2']) if c['prototype_G2'] is not None else 'not measured'} |")
     weak = [k for k, m in rs["models"].items() if not (m["p_model"] is not None and m["p_model"] < 0.05)]
     if weak:
         lines += ["", f"Not significant at 0.05: the {' and '.join(weak)} model{'s' if len(weak) > 1 else ''} "
