@@ -223,7 +223,6 @@ def wall_forces(law, walls: tuple, p: Particles, materials, hist: ContactHistory
         restitution=materials.restitution[mi, mw], friction=materials.friction[mi, mw],
         rolling_friction=materials.rolling_friction[mi, mw], surface_energy=materials.surface_energy[mi, mw],
         dt=jnp.full(shape, dt, overlap.dtype))
-    ci = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, shape + a.shape[2:]) if a.ndim >= 2 else a, ci)
     h = jax.tree_util.tree_map(lambda a: jnp.swapaxes(a, 0, 1), hist)   # (W, N, ...)
     out = jax.vmap(jax.vmap(law))(ci, h)
     act = p.active[None, :, None]

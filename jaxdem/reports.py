@@ -98,12 +98,18 @@ def separator_comparison() -> list:
     return out
 
 
+def prototype_measured(setting) -> dict:
+    """The prototype's measured {"G1", "G2"} (percent) at ``setting`` (A, B, C); None for an
+    output not measured there."""
+    for r in _read("measured_prototype.csv"):
+        if r["source"] == "prototype_test" and _setting(r) == tuple(float(v) for v in setting):
+            return {k: float(r[c]) if r[c] else None for k, c in (("G1", "G1_impurity_pct"), ("G2", "G2_scratch_pct"))}
+    return {"G1": None, "G2": None}
+
+
 def prototype_g1(setting=CENTRE) -> float | None:
     """The prototype's measured G1 (percent) at ``setting`` (None where it was not measured)."""
-    for r in _read("measured_prototype.csv"):
-        if r["source"] == "prototype_test" and _setting(r) == tuple(setting) and r["G1_impurity_pct"]:
-            return float(r["G1_impurity_pct"])
-    return None
+    return prototype_measured(setting)["G1"]
 
 
 def paper_model_text(sep: list) -> list:

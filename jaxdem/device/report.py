@@ -348,20 +348,17 @@ def rsm_section(records, model: dict | None, scale: float | None) -> dict | None
     paper = paper_rsm_optimum()
     # runs away from Table 8's settings (the prototype point, the optimum's confirmation run):
     # what the runs gave, what this surface predicted there, what the paper measured there
-    from ..reports import _read, _setting
-    measured = {_setting(q): q for q in _read("measured_prototype.csv") if q["source"] == "prototype_test"}
+    from ..reports import prototype_measured
     settings_8 = {t["design"] for t in points}
     checks = []
     for r in sorted((r for r in at if design_of(r) not in settings_8 and r.get("G1_product") is not None),
                     key=lambda r: (design_of(r), r["design"]["plan"])):
         d = design_of(r)
-        q = measured.get(tuple(float(v) for v in d))
-        num = lambda v: float(v) if v not in (None, "") else None
+        q = prototype_measured(d)
         checks.append({"design": d, "plan": r["design"]["plan"], "G1": float(r["G1_product"]),
                        "G2": _g2_rescored(r, scale),
                        "rsm_G1": float(preds["G1"](np.array([d]))[0]), "rsm_G2": float(preds["G2"](np.array([d]))[0]),
-                       "prototype_G1": num(q["G1_impurity_pct"]) if q else None,
-                       "prototype_G2": num(q["G2_scratch_pct"]) if q else None})
+                       "prototype_G1": q["G1"], "prototype_G2": q["G2"]})
     fits = {}
     for k, m in models.items():
         lof = m.anova.get("lack_of_fit")
