@@ -17,8 +17,10 @@ Responses y = (G1, G2) are smooth surrogates of the design.  The scalar to minim
   response (max(0, (low_i - y_i)/(...)) maximised, both sides for a target) is zero wherever
   every response is inside its acceptable range, so there f = 1 - D exactly; outside, it gives
   the gradient that the flat d_i = 0 plateau lacks.  Default goals: both minimised with the
-  bounds the RSM uses, the observed ranges of Table 8 (G1 2.63-12.20 %, G2 1.28-7.05 %, Eq. 5;
-  :func:`table8_goals`).
+  bounds the reference RSM uses (:func:`reference_goals`): for the committed reference, jaxdem's
+  own RSM on its device runs, the observed ranges of those runs (``models.*.goal`` in
+  ``rsm_optimum.json``); for the paper's RSM (the fallback, and the synthetic test problem), the
+  observed ranges of Table 8 (G1 2.63-12.20 %, G2 1.28-7.05 %, Eq. 5; :func:`table8_goals`).
 * **weighted sum** (:func:`weighted_sum_scalarisation`): f(y) = sum_i w_i s_i(y_i) / sum_i w_i,
   s_i = (y_i - low_i)/(high_i - low_i) for a minimised response ((high_i - y_i)/(...)
   maximised, |y_i - T_i|/(...) target).
@@ -91,7 +93,8 @@ CLI (the contract other tools call)::
 
 prints ``{"trajectory": [{"A","B","C","objective","grad":[dA,dB,dC]}, ...],
 "final": {"A","B","C","G1","G2","desirability"}, "reference": {"A","B","C"},
-"reference_source": str, "cost": {"forward_steps","full_run_equivalents","wall_s"}}``; A, B, C in
+"reference_source": str, "goals": {"G1": {"kind","low","high"}, "G2": ...}, "goals_source": str,
+"cost": {"forward_steps","full_run_equivalents","wall_s"}}``; A, B, C in
 natural units, ``grad`` the objective's gradient per natural unit (per r/min, mm, deg),
 ``final`` the surrogate responses at the final design.  ``reference`` is the RSM optimum it
 is checked against, from ``experiments/results/device/rsm_optimum.json`` (``{"A","B","C"}``
@@ -133,7 +136,7 @@ __all__ = [
     "RANGES", "FACTORS", "DEFAULT_HORIZON", "DEFAULT_PLANS", "DEFAULT_ITERATIONS", "REFERENCE_PATH",
     "Box", "coded_box", "project", "ProjectedGradient", "projected_gradient",
     "Scalarisation", "desirability_scalarisation", "weighted_sum_scalarisation", "jax_desirability",
-    "jax_overall", "table8_goals",
+    "jax_overall", "table8_goals", "reference_goals",
     "DesignObjective", "responses_objective", "SyntheticProblem", "synthetic_objective",
     "OptimiserConfig", "ProjectedOptimizer", "projected_adam", "make_schedule", "minimise",
     "SPSAConfig", "spsa", "equal_budget", "OptimiseResult",
@@ -248,8 +251,9 @@ def _check_goals(goals: Mapping[str, Goal]) -> tuple:
 
 def desirability_scalarisation(goals: Mapping[str, Goal] | None = None, penalty: float = 1.0) -> Scalarisation:
     """f(y) = 1 - D(y) + penalty * sum_i p_i(y_i) (module docstring); goals default to
-    :func:`table8_goals`.  penalty >= 0 (0 gives plain 1 - D)."""
-    goals = table8_goals() if goals is None else dict(goals)
+    :func:`reference_goals` (the bounds of the RSM the optimiser is checked against).
+    penalty >= 0 (0 gives plain 1 - D)."""
+    goals = reference_goals()[0] if goals is None else dict(goals)
     names = _check_goals(goals)
     if not (np.isfinite(penalty) and penalty >= 0):
         raise ConfigError(f"penalty: must be finite and >= 0, got {penalty}")
@@ -274,7 +278,7 @@ def weighted_sum_scalarisation(goals: Mapping[str, Goal] | None = None,
                                weights: Mapping[str, float] | None = None) -> Scalarisation:
     """f(y) = sum_i w_i s_i(y_i) / sum_i w_i (module docstring); weights default to 1 each.
     ``desirability`` still reports Derringer's D with the same goals."""
-    goals = table8_goals() if goals is None else dict(goals)
+    goals = reference_goals()[0] if goals is None else dict(goals)
     names = _check_goals(goals)
     weights = {n: 1.0 for n in names} if weights is None else dict(weights)
     extra = set(weights) - set(names)
@@ -466,10 +470,12 @@ class SyntheticProblem:
 
 def synthetic_objective(plans: int = DEFAULT_PLANS, problem: SyntheticProblem | None = None,
                         scalarisation: Scalarisation | None = None, mode: str = "forward") -> DesignObjective:
-    """The cheap test objective: :class:`SyntheticProblem` with desirability on Table 8's bounds.
-    It runs no simulation (forward_steps 0); grad_cost 4 as for a 3-tangent forward window."""
+    """The cheap test objective: :class:`SyntheticProblem` with desirability on Table 8's bounds
+    (the problem is built around the paper's ranges; :meth:`SyntheticProblem.optimum` uses the
+    same goals).  It runs no simulation (forward_steps 0); grad_cost 4 as for a 3-tangent
+    forward window."""
     problem = SyntheticProblem() if problem is None else problem
-    scal = desirability_scalarisation() if scalarisation is None else scalarisation
+    scal = desirability_scalarisation(table8_goals()) if scalarisation is None else scalarisation
     return responses_objective(problem.responses, scal, plans, mode=mode, window="synthetic")
 
 
@@ -766,6 +772,34 @@ def paper_rsm_optimum() -> dict:
     return {f: opt[f] for f in FACTORS}
 
 
+def reference_goals(path: str | Path | None = None) -> tuple[dict[str, Goal], str]:
+    """({"G1": Goal, "G2": Goal}, source): the desirability goals of the RSM the optimiser is
+    checked against, so that both answer the same question (issue 12, section 1).  Read from the
+    reference file's ``models.<response>.goal`` {"low", "high"} (both minimised, as
+    ``jaxdem.device.report.rsm_section`` writes them: jaxdem's own observed ranges).  ``path``
+    None: the committed ``REFERENCE_PATH``; when that default file is missing, the reference is
+    the paper's RSM optimum (:func:`load_reference`), so the goals are the paper's,
+    :func:`table8_goals`.  An explicit path that is missing, or a file without finite
+    low < high for both responses, raises ConfigError naming ``reference``."""
+    explicit = path is not None
+    p = Path(REFERENCE_PATH if path is None else path)
+    if not p.exists() and not explicit:
+        return table8_goals(), f"Table 8's observed ranges (the paper's RSM); {_rel(p)} is missing"
+    try:
+        models = json.loads(p.read_text())["models"]
+        goals = {}
+        for name in ("G1", "G2"):
+            g = models[name]["goal"]
+            lo, hi = float(g["low"]), float(g["high"])
+            if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+                raise ValueError(f"{name}: need finite low < high, got low {lo}, high {hi}")
+            goals[name] = Goal("min", lo, hi)
+    except (OSError, ValueError, TypeError, KeyError, AttributeError) as exc:
+        raise ConfigError(f"reference: cannot read the desirability goals models.G1.goal / models.G2.goal "
+                          f"{{low, high}} from {p}: {type(exc).__name__}: {exc}") from None
+    return goals, f"{_rel(p)} models.*.goal"
+
+
 def load_reference(path: str | Path | None = None) -> tuple[dict, str]:
     """({"A","B","C"} natural, source).  ``path`` None: the committed ``REFERENCE_PATH``, falling
     back to :func:`paper_rsm_optimum` when that file is missing.  An explicit path that is
@@ -818,8 +852,11 @@ def check_positive(name: str, v) -> int:
     return int(v)
 
 
-def build_objective(kind: str, start_natural, horizon: int, plans: int, seed: int) -> DesignObjective:
-    """'test' -> :func:`synthetic_objective`; 'device' -> jaxdem.device.window.make_objective."""
+def build_objective(kind: str, start_natural, horizon: int, plans: int, seed: int,
+                    goals: Mapping[str, Goal] | None = None) -> DesignObjective:
+    """'test' -> :func:`synthetic_objective` (Table 8's goals, which its problem is built on);
+    'device' -> jaxdem.device.window.make_objective with Derringer desirability on ``goals``
+    (default :func:`reference_goals`)."""
     if kind == "test":
         return synthetic_objective(plans)
     if kind == "device":
@@ -828,7 +865,9 @@ def build_objective(kind: str, start_natural, horizon: int, plans: int, seed: in
         except ImportError as exc:
             raise ConfigError("objective: 'device' needs jaxdem.device.window.make_objective(start=(A, B, C), "
                               f"horizon=H, plans=K, seed=S), which is not available ({exc})") from None
-        obj = make_objective(start=tuple(float(v) for v in start_natural), horizon=horizon, plans=plans, seed=seed)
+        scal = desirability_scalarisation(reference_goals()[0] if goals is None else goals)
+        obj = make_objective(start=tuple(float(v) for v in start_natural), horizon=horizon, plans=plans, seed=seed,
+                             scalarisation=scal)
         if not callable(getattr(obj, "value_and_grad", None)):
             raise ConfigError("objective: jaxdem.device.window.make_objective did not return a "
                               "design.optimise.DesignObjective")
@@ -902,8 +941,10 @@ def run_args(args: argparse.Namespace) -> dict:
     if not (isinstance(iters, int) and iters >= 0):
         raise ConfigError(f"iterations: must be an integer >= 0, got {iters!r}")
     ref, ref_src = load_reference(args.reference)
+    goals, goals_src = (table8_goals(), "Table 8's observed ranges (the synthetic problem's)") \
+        if args.objective == "test" else reference_goals(args.reference)
     t0 = time.perf_counter()
-    obj = build_objective(args.objective, coded_to_natural(x0, list(RANGES.values())), H, K, args.seed)
+    obj = build_objective(args.objective, coded_to_natural(x0, list(RANGES.values())), H, K, args.seed, goals)
     key = jax.random.PRNGKey(args.seed)
     lr = {} if args.learning_rate is None else {"learning_rate": args.learning_rate}
     if args.method == "adam":
@@ -919,6 +960,8 @@ def run_args(args: argparse.Namespace) -> dict:
                        for r in res.trajectory],
         "final": {**to_natural(res.x), **_final_responses(res.final_aux)},
         "reference": ref, "reference_source": ref_src,
+        "goals": {n: {"kind": g.kind, "low": g.low, "high": g.high} for n, g in goals.items()},
+        "goals_source": goals_src,
         "cost": {"forward_steps": steps, "full_run_equivalents": fre, "wall_s": wall},
     }
 

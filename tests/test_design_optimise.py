@@ -307,6 +307,44 @@ def test_default_reference_is_the_committed_rsm_optimum_of_jaxdems_runs():
     assert ref == {f: rsm["optimum"][f] for f in "ABC"} and data["models"] == rsm["models"]
 
 
+def test_default_goals_are_the_reference_rsms_bounds():
+    """Issue 12 section 1: the optimiser's default desirability is the reference RSM's, so both
+    answer one question.  The goals are the committed rsm_optimum.json's models.*.goal, and the
+    default scalarisation's D at the RSM's predicted responses is the RSM's own desirability
+    there (design.desirability, written by the report) to 1e-12."""
+    goals, src = op.reference_goals()
+    data = json.loads(op.REFERENCE_PATH.read_text())
+    assert "rsm_optimum.json" in src
+    for n in ("G1", "G2"):
+        assert (goals[n].kind, goals[n].low, goals[n].high) == ("min", data["models"][n]["goal"]["low"],
+                                                                data["models"][n]["goal"]["high"])
+    assert goals != op.table8_goals()
+    pred = data["predicted"]
+    y = jnp.array([pred["G1"], pred["G2"]], dtype=jnp.float64)
+    D = float(op.desirability_scalarisation().desirability(y))
+    assert D == pytest.approx(pred["desirability"], abs=1e-12)
+    assert float(op.weighted_sum_scalarisation().desirability(y)) == pytest.approx(D, abs=1e-15)
+
+
+def test_reference_goals_fallback_and_errors(monkeypatch, tmp_path):
+    monkeypatch.setattr(op, "REFERENCE_PATH", tmp_path / "absent.json")
+    goals, src = op.reference_goals()
+    assert goals == op.table8_goals() and "missing" in src
+    with pytest.raises(ConfigError, match="reference: cannot read the desirability goals"):
+        op.reference_goals(tmp_path / "absent.json")
+    bad = tmp_path / "bad.json"
+    for content in ('{"A": 110, "B": 3, "C": 5}',
+                    '{"models": {"G1": {"goal": {"low": 1, "high": 2}}}}',
+                    '{"models": {"G1": {"goal": {"low": 2, "high": 1}}, "G2": {"goal": {"low": 1, "high": 2}}}}'):
+        bad.write_text(content)
+        with pytest.raises(ConfigError, match="reference: cannot read the desirability goals"):
+            op.reference_goals(bad)
+    good = tmp_path / "good.json"
+    good.write_text('{"models": {"G1": {"goal": {"low": 1, "high": 9}}, "G2": {"goal": {"low": 2, "high": 4}}}}')
+    g, _ = op.reference_goals(good)
+    assert (g["G1"].low, g["G1"].high, g["G2"].low, g["G2"].high) == (1.0, 9.0, 2.0, 4.0)
+
+
 def _strict_loads(text):
     def bad(c):
         raise ValueError(f"non-strict JSON constant {c}")
@@ -321,7 +359,9 @@ def test_optimise_cli_prints_strict_contract_json(tmp_path):
                          capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert out.returncode == 0, out.stderr
     res = _strict_loads(out.stdout)
-    assert set(res) == {"trajectory", "final", "reference", "reference_source", "cost"}
+    assert set(res) == {"trajectory", "final", "reference", "reference_source", "goals", "goals_source", "cost"}
+    # the synthetic problem is built on the paper's ranges, so its goals are Table 8's
+    assert res["goals"] == {n: {"kind": "min", "low": g.low, "high": g.high} for n, g in GOALS.items()}
     assert set(res["final"]) == {"A", "B", "C", "G1", "G2", "desirability"}
     assert res["reference"] == {"A": 118.0, "B": 5.0, "C": 10.0}
     assert set(res["cost"]) == {"forward_steps", "full_run_equivalents", "wall_s"}

@@ -541,7 +541,7 @@ class DeviceWindow:
 
     ``sep``: the case (its system and production step); ``snapshots``; ``protocol``;
     ``config``; ``plans`` K <= S; ``scalarisation`` (``design.optimise``; default Derringer
-    desirability on Table 8's bounds). ``value(x, key)``, ``value_and_grad(x, key)``,
+    desirability on the reference RSM's bounds, ``design.optimise.reference_goals``). ``value(x, key)``, ``value_and_grad(x, key)``,
     ``rewarm(x)``, ``sample_jacobians(x, key)`` (each sample's y (K, 2) and Jacobian) and
     ``objective()`` (the :class:`design.optimise.DesignObjective`). ``traces`` counts how often
     each jitted function was traced (1 each when nothing recompiles)."""
