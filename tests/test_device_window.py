@@ -158,6 +158,60 @@ def test_buffer_overflow_or_a_lost_sphere_in_a_window_is_named():
         W._check_errors(np.array([4, 0], np.int32), "w7")
 
 
+def _rates(k, h, w):
+    return {"k": jnp.asarray(k, F64), "hazard_rate": jnp.asarray(h, F64), "seed_weight": jnp.asarray(w, F64),
+            "hbar": jnp.asarray([0.0] * len(k), F64)}
+
+
+def test_solve_scales_brings_the_surrogate_to_the_targets():
+    """The anchor (module docstring): (c_k, c_h) solved by bisection make the model at the scaled
+    K-mean rates equal the targets to 1e-9 %; a lower G1 target needs a faster sieve (c_k > 1)
+    and the G1 scale does not depend on the G2 target; scale_rates applies them and keeps the
+    window's own values."""
+    r = _rates([9.0, 10.0, 11.0], [[0.01, 0.02, 0.0], [0.03, 0.0, 0.0], [0.02, 0.01, 0.0]],
+               [[1e-3, 2e-3, 1.5e-3]] * 3)
+    raw = np.asarray(W.mean_responses(r, PROTO))
+    for targets in ((4.04, 4.98), (0.05, 0.5), (30.0, 12.0)):
+        ck, ch = W.solve_scales(r, PROTO, targets)
+        sr = W.scale_rates(r, (ck, ch))
+        y = np.asarray(W.mean_responses(sr, PROTO))
+        np.testing.assert_allclose(y, targets, rtol=0, atol=1e-9)
+        assert (ck > 1) == (targets[0] < raw[0]) and (ch > 1) == (targets[1] > raw[1])
+        np.testing.assert_array_equal(np.asarray(sr["k_window"]), np.asarray(r["k"]))
+        np.testing.assert_allclose(np.asarray(sr["hazard_rate"]), ch * np.asarray(r["hazard_rate"]), rtol=1e-15)
+    assert W.solve_scales(r, PROTO, (4.04, 1.0))[0] == W.solve_scales(r, PROTO, (4.04, 9.0))[0]
+
+
+def test_solve_scales_errors_name_the_anchor():
+    no_hazard = _rates([9.0, 10.0], [[0.0, 0.0], [0.0, 0.0]], [[1e-3, 2e-3]] * 2)
+    with pytest.raises(ConfigError, match="anchor: no scale .* G2"):
+        W.solve_scales(no_hazard, PROTO, (4.0, 4.0))
+    with pytest.raises(ConfigError, match="anchor: target G1 must lie in"):
+        W.solve_scales(no_hazard, PROTO, (0.0, 4.0))
+
+
+def test_hard_outcomes_and_scales_files(tmp_path, monkeypatch):
+    """The anchor's targets are the committed full runs (report_data.json rsm.table): the centre
+    has 3 plans; a design without runs and a malformed anchor file are errors naming the field;
+    a missing default anchor means no anchor (1, 1), said so."""
+    c = W.hard_outcomes((110, 3, 5))
+    assert c["n"] == 3 and sorted(c["plans"]) == [0, 1, 2]
+    assert c["G1_mean"] == pytest.approx(np.mean(c["G1"]), rel=1e-15) and c["G1_sd"] > 0
+    assert W.hard_outcomes((70, 3, 0))["G2_sd"] is None
+    with pytest.raises(ConfigError, match="design: no full run"):
+        W.hard_outcomes((111, 3, 5))
+    monkeypatch.setattr(W, "ANCHOR_PATH", tmp_path / "absent.json")
+    sc, src = W.load_scales()
+    assert sc == (1.0, 1.0) and "missing" in src
+    bad = tmp_path / "bad.json"
+    for text in ("{", '{"scales": [1.0]}', '{"scales": [1.0, -2.0]}', '{"s": 1}'):
+        bad.write_text(text)
+        with pytest.raises(ConfigError, match="anchor: cannot read scales"):
+            W.load_scales(bad)
+    bad.write_text('{"scales": [0.5, 20.0]}')
+    assert W.load_scales(bad)[0] == (0.5, 20.0)
+
+
 # ---------------------------------------------------------------- a small case (float64)
 
 @pytest.fixture(scope="module")
@@ -319,3 +373,25 @@ def test_screen_band_of_pulp_reaches_the_drainage_depth():
     np.testing.assert_allclose(sieve_tolerance(dp, p.material), [tol, D])
     dry = SimpleNamespace(screen_radius=R, sieve_tolerance=tol, pulp_material=3, pulp_drain=None)
     assert float(jnp.max(screen_band(dry, p, 2e-4))) < 0.01
+
+
+@pytest.mark.slow  # the small case's snapshots: ~2 min to set up, run with -m slow
+def test_anchor_sets_the_level_without_recompiling(small):
+    """DeviceWindow.anchor: afterwards the window's value at the anchoring design gives the target
+    responses (1e-8 %), the unscaled rates stay in aux, and the value function is not retraced
+    (the scales are an argument)."""
+    obj, win = small
+    saved = win.scales
+    try:
+        obj.value(X0, KEY)
+        traces = dict(win.traces)
+        info = win.anchor(X0, KEY, (4.0, 3.0))
+        _, aux = obj.value(X0, KEY)
+        assert aux["responses"]["G1"] == pytest.approx(4.0, abs=1e-8)
+        assert aux["responses"]["G2"] == pytest.approx(3.0, abs=1e-8)
+        assert aux["scales"] == info["scales"]
+        np.testing.assert_allclose(aux["rates"]["k"], np.asarray(aux["rates"]["k_window"]) * info["scales"][0],
+                                   rtol=1e-12)
+        assert win.traces["window"] == traces["window"] + 1        # the rates function, once; value reused
+    finally:
+        win.scales = saved

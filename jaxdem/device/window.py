@@ -80,6 +80,21 @@ over 4 snapshots and the hard sieve's rate in the same windows (mass sieved per 
 inside) are 7.5 and 7.5 /s at H = 200, 8.0 and 6.2 at 400, 9.7 and 7.0 at 800 (shorter windows
 see too few hard passes to compare; ``experiments/results/window/horizon.json``).
 
+Anchor (:func:`solve_scales`, :meth:`DeviceWindow.anchor`, ``scales``)
+-------------------------------------------------------------------
+The constant-rate model's *level* is not the hard outcome's: on the production slice at the
+centre (110 r/min, 3 mm, 5 deg, plan 0, snapshots 0.35 s in) the unanchored surrogate gives
+G1 0.19 % and G2 0.33 % where the full 1 s runs give 4.0 % and 3.9 % (3 plans): the windows see
+the freshly fed bed at its fastest sieving, and the seeds' rare pinches hardly ever fall inside a
+1.3 ms window. Both levels sit below the desirability's lower bounds, where d = 1 and the
+gradient is zero. So the surrogate is anchored, multiplicatively, at one design: the rates are
+scaled, k -> c_k k and h_b -> c_h h_b, with (c_k, c_h) solved so that the surrogate equals the
+hard outcomes of full runs at the anchoring design (the centre, where jaxdem has 3 plans), then
+held fixed over the design space. The window thus supplies the design's *relative* change of
+the rates (d ln k / dx, d ln h / dx), the full runs the level: a multiplicative discrepancy model
+of one constant per response, fitted on one condition (issue 11's rule). Default scales (1, 1):
+no anchor.
+
 Gradients (:class:`DeviceWindow`)
 ---------------------------------
 Forward mode (``mode="forward"``): ``jax.jacfwd`` of the K-mean responses in the 3 coded
@@ -129,8 +144,10 @@ Shapes: N sphere slots, B seed clumps, S snapshots (leading axis of ``Snapshots`
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import time
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -152,7 +169,8 @@ from .separator import (SLICE, Separator, SeparatorConfig, device_params_of, dev
 
 __all__ = ["Protocol", "WindowConfig", "Snapshots", "DeviceWindow", "design_from_coded", "survival",
            "surrogate_responses", "window_rates", "free_factor", "screen_band", "sliding_speed", "seed_hazard",
-           "collect_snapshots", "common_neighbours", "bottom_case", "make_window", "make_objective",
+           "collect_snapshots", "common_neighbours", "scale_rates", "solve_scales", "hard_outcomes", "load_scales",
+           "ANCHOR_PATH", "bottom_case", "make_window", "make_objective", "device_window",
            "gradient_statistics", "horizon_study", "mean_responses", "delta_pseudo_values", "DEFAULT_MODE", "DEFAULT_BAND_WIDTH",
            "DEFAULT_BOND_SMOOTH", "RESPONSES"]
 
@@ -471,6 +489,57 @@ def delta_pseudo_values(rates: dict, protocol: Protocol):
     return jax.vmap(one)({q: rates[q] for q in keys})
 
 
+def scale_rates(rates: dict, scales) -> dict:
+    """The anchored rates (module docstring, "Anchor"): k -> c_k k and every seed's hazard rate
+    (and hbar) -> c_h h, scales = (c_k, c_h); the window's own values stay as k_window,
+    hbar_window."""
+    out = dict(rates)
+    out["k_window"], out["hbar_window"] = rates["k"], rates["hbar"]
+    out["k"] = scales[0] * rates["k"]
+    out["hazard_rate"] = scales[1] * rates["hazard_rate"]
+    out["hbar"] = scales[1] * rates["hbar"]
+    return out
+
+
+def _solve_log_scale(fn, target: float, what: str, lo: float = -12.0, hi: float = 12.0) -> float:
+    """c = exp(u) with fn(c) = target, fn monotone in c, by bisection on u in [lo, hi] (60
+    halvings: |du| < 2e-17 e^24)."""
+    f_lo, f_hi = fn(math.exp(lo)) - target, fn(math.exp(hi)) - target
+    if not (np.isfinite(f_lo) and np.isfinite(f_hi)) or f_lo * f_hi > 0:
+        raise ConfigError(f"anchor: no scale in [e^{lo:g}, e^{hi:g}] brings the surrogate {what} to {target:g} "
+                          f"(it spans {fn(math.exp(lo)):.4g} to {fn(math.exp(hi)):.4g})")
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        f_mid = fn(math.exp(mid)) - target
+        if f_mid * f_lo > 0:
+            lo, f_lo = mid, f_mid
+        else:
+            hi = mid
+    return math.exp(0.5 * (lo + hi))
+
+
+def solve_scales(rates: dict, protocol: Protocol, targets) -> tuple[float, float]:
+    """(c_k, c_h) with model(c_k kbar, c_h h) = targets (G1 %, G2 %), from the K-sample window
+    rates (k (K,), hazard_rate (K, B), seed_weight (K, B)) at the anchoring design: the surrogate
+    anchored to the hard outcomes there (module docstring, "Anchor"). G1 falls and G2 rises
+    monotonically with its scale, so each is a bisection. ConfigError when a target is out of
+    reach (e.g. no seed hazard at all in the windows: G2 is 0 at every scale)."""
+    k = float(np.mean(np.asarray(rates["k"])))
+    h = np.asarray(rates["hazard_rate"], float).mean(0)
+    w = np.asarray(rates["seed_weight"], float).mean(0)
+    t1, t2 = (float(v) for v in targets)
+    for name, t in (("G1", t1), ("G2", t2)):
+        if not (math.isfinite(t) and 0 < t < 100):
+            raise ConfigError(f"anchor: target {name} must lie in (0, 100) %, got {t}")
+
+    def g(ck, ch):
+        return np.asarray(surrogate_responses(jnp.asarray(ck * k), jnp.asarray(ch * h), jnp.asarray(w), protocol))
+
+    ck = _solve_log_scale(lambda c: float(g(c, 0.0)[0]), t1, "G1")
+    ch = _solve_log_scale(lambda c: float(g(ck, c)[1]), t2, "G2")
+    return ck, ch
+
+
 # ---------------------------------------------------------------- snapshots
 
 def _stack(states):
@@ -547,7 +616,7 @@ class DeviceWindow:
     each jitted function was traced (1 each when nothing recompiles)."""
 
     def __init__(self, sep: Separator, snapshots: Snapshots, protocol: Protocol, config: WindowConfig = WindowConfig(),
-                 plans: int = 3, scalarisation=None, name: str = "device"):
+                 plans: int = 3, scalarisation=None, name: str = "device", scales=(1.0, 1.0)):
         from design.optimise import desirability_scalarisation
         config.check()
         protocol.check()
@@ -559,6 +628,7 @@ class DeviceWindow:
         if tuple(self.scalarisation.names) != RESPONSES:
             raise ConfigError(f"scalarisation: responses must be {RESPONSES}, got {tuple(self.scalarisation.names)}")
         self.name = name
+        self.scales = self._scales(scales)
         self.moves = 0
         self.traces = {"window": 0, "rewarm": 0}
         self.timings: dict = {}
@@ -570,10 +640,11 @@ class DeviceWindow:
         f = self.scalarisation.value
         S = self.snapshots.count
 
-        def samples(x, key, snaps, checkpoint):
+        def samples(x, key, snaps, scales, checkpoint):
             self.traces["window"] += 1          # runs only while tracing
             idx = jax.random.permutation(key, S)[:K]
-            return lax.map(lambda s: _one_window(system, step_fn, s, x, cfg, checkpoint), snaps.take(idx))
+            r = lax.map(lambda s: _one_window(system, step_fn, s, x, cfg, checkpoint), snaps.take(idx))
+            return scale_rates(r, scales)
 
         def stats(rates):
             """se(ybar_i) and se(f) from the delta-method pseudo-values (ddof 1)."""
@@ -587,38 +658,42 @@ class DeviceWindow:
             return jnp.sqrt(jnp.diagonal(cov) / K), jnp.sqrt(jnp.maximum(gy @ cov @ gy, 0.0) / K)
 
         def summary(rates):
-            return {q: rates[q] for q in ("k", "hbar", "flux", "hard_rate", "error")}
+            return {q: rates[q] for q in ("k", "hbar", "k_window", "hbar_window", "flux", "hard_rate", "error")}
 
         def finish(v, g, ybar, rates):
             rates = jax.tree_util.tree_map(lax.stop_gradient, rates)
             se_y, se_v = stats(rates)
             return v, g, ybar, se_y, se_v, self.scalarisation.desirability(ybar), summary(rates)
 
-        def _v(x, key, snaps):
-            rates = samples(x, key, snaps, False)
+        def _v(x, key, snaps, scales):
+            rates = samples(x, key, snaps, scales, False)
             ybar = mean_responses(rates, proto)
             return finish(f(ybar), jnp.zeros_like(x), ybar, rates)
 
-        def _vg_forward(x, key, snaps):
+        def _vg_forward(x, key, snaps, scales):
             def mean_y(x):
-                rates = samples(x, key, snaps, False)
+                rates = samples(x, key, snaps, scales, False)
                 return mean_responses(rates, proto), rates
             J, rates = jax.jacfwd(mean_y, has_aux=True)(x)                  # (2, 3): 3 tangents
             ybar = mean_responses(rates, proto)
             v, gy = jax.value_and_grad(f)(ybar)
             return finish(v, gy @ J, ybar, rates)
 
-        def _vg_reverse(x, key, snaps):
+        def _vg_reverse(x, key, snaps, scales):
             def total(x):
-                rates = samples(x, key, snaps, True)
+                rates = samples(x, key, snaps, scales, True)
                 ybar = mean_responses(rates, proto)
                 return f(ybar), (ybar, rates)
             (v, (ybar, rates)), g = jax.value_and_grad(total, has_aux=True)(x)
             return finish(v, g, ybar, rates)
 
-        def _sample_jac(x, key, snaps):
+        def _rates(x, key, snaps, scales):
+            r = samples(x, key, snaps, scales, False)
+            return {q: r[q] for q in ("k", "hazard_rate", "seed_weight", "error")}
+
+        def _sample_jac(x, key, snaps, scales):
             def per_sample(x):
-                r = samples(x, key, snaps, False)
+                r = samples(x, key, snaps, scales, False)
                 ys = jax.vmap(lambda k, h, w: surrogate_responses(k, h, w, proto))(r["k"], r["hazard_rate"],
                                                                                   r["seed_weight"])
                 out = jnp.concatenate([jnp.stack([r["k"], r["hbar"]], axis=1), ys], axis=1)   # (K, 4)
@@ -643,7 +718,7 @@ class DeviceWindow:
                              machine_time=snaps.machine_time + W * system.dt)
 
         self._jit = {"value": jax.jit(_v), "forward": jax.jit(_vg_forward), "reverse": jax.jit(_vg_reverse),
-                     "samples": jax.jit(_sample_jac), "rewarm": jax.jit(_advance)}
+                     "samples": jax.jit(_sample_jac), "rates": jax.jit(_rates), "rewarm": jax.jit(_advance)}
         self._compiled: dict = {}
 
     def _call(self, name: str, *args):
@@ -656,6 +731,26 @@ class DeviceWindow:
             exe = self._compiled[name] = self._jit[name].lower(*args).compile()
             self.timings[f"compile_{name}_s"] = time.perf_counter() - t0
         return exe(*args)
+
+    def _scales(self, scales):
+        sc = np.asarray(scales, float)
+        if sc.shape != (2,) or not np.all(np.isfinite(sc) & (sc > 0)):
+            raise ConfigError(f"scales: need (c_k, c_h), both finite and > 0, got {scales!r}")
+        return jnp.asarray(sc, dtype=self.sep.system.dt.dtype)
+
+    def anchor(self, x, key, targets) -> dict:
+        """Set the scales (c_k, c_h) so that the surrogate at coded x equals ``targets``
+        (G1, G2 in %, the hard outcomes of full runs there; module docstring, "Anchor").
+        Returns the scales and the window's unscaled responses. Nothing recompiles (the scales
+        are an argument of the compiled functions)."""
+        one = jnp.ones(2, self.sep.system.dt.dtype)
+        r = self._call("rates", self._x(x), key, self.snapshots, one)
+        _check_errors(r["error"], f"window {self.window_name!r}")
+        raw = np.asarray(mean_responses(r, self.protocol))
+        ck, ch = solve_scales(r, self.protocol, targets)
+        self.scales = self._scales((ck, ch))
+        return {"scales": [ck, ch], "targets": [float(t) for t in targets], "window_responses": raw.tolist(),
+                "k_window": np.asarray(r["k"]).tolist()}
 
     def _x(self, x):
         return jnp.asarray(np.asarray(x, float), dtype=self.sep.system.dt.dtype)
@@ -678,7 +773,9 @@ class DeviceWindow:
                 "responses_se": {n: (float(se_y[i]) if K > 1 else None) for i, n in enumerate(RESPONSES)},
                 "desirability": float(D), "value_se": float(se_v) if K > 1 else None,
                 "forward_steps": K * int(self.config.horizon), "window": self.window_name,
-                "rates": {q: np.asarray(info[q]).tolist() for q in ("k", "hbar", "flux", "hard_rate")}}
+                "rates": {q: np.asarray(info[q]).tolist()
+                          for q in ("k", "hbar", "k_window", "hbar_window", "flux", "hard_rate")},
+                "scales": np.asarray(self.scales).tolist()}
 
     @property
     def window_name(self) -> str:
@@ -687,21 +784,21 @@ class DeviceWindow:
                 f"t={t.min():.4f}-{t.max():.4f}s")
 
     def value(self, x, key):
-        v, _, ybar, se_y, se_v, D, info = self._call("value", self._x(x), key, self.snapshots)
+        v, _, ybar, se_y, se_v, D, info = self._call("value", self._x(x), key, self.snapshots, self.scales)
         return v, self._aux(ybar, se_y, se_v, D, info)
 
     def value_and_grad(self, x, key, mode: str | None = None):
         mode = self.config.mode if mode is None else mode
         if mode not in ("forward", "reverse"):
             raise ConfigError(f"mode: must be 'forward' or 'reverse', got {mode!r}")
-        v, g, ybar, se_y, se_v, D, info = self._call(mode, self._x(x), key, self.snapshots)
+        v, g, ybar, se_y, se_v, D, info = self._call(mode, self._x(x), key, self.snapshots, self.scales)
         return v, g, self._aux(ybar, se_y, se_v, D, info)
 
     def sample_jacobians(self, x, key):
         """Per sample (forward mode), for the statistics of the gradient over snapshots:
         out (K, 4) = (k, hbar, G1_k, G2_k) with G_k the model at sample k's own rates, J (K, 4, 3)
         their derivatives in coded x, and the rate summary."""
-        ys, J, info = self._call("samples", self._x(x), key, self.snapshots)
+        ys, J, info = self._call("samples", self._x(x), key, self.snapshots, self.scales)
         _check_errors(info["error"], f"window {self.window_name!r}")
         return ys, J, info
 
@@ -724,11 +821,11 @@ class DeviceWindow:
         out = {}
 
         def timed(name):
-            jax.block_until_ready(self._call(name, x, key, self.snapshots))       # compiles at the first call
+            jax.block_until_ready(self._call(name, x, key, self.snapshots, self.scales))       # compiles at the first call
             best = math.inf
             for _ in range(max(1, int(repeats))):
                 t0 = time.perf_counter()
-                jax.block_until_ready(self._call(name, x, key, self.snapshots))
+                jax.block_until_ready(self._call(name, x, key, self.snapshots, self.scales))
                 best = min(best, time.perf_counter() - t0)
             out[f"compile_{name}_s"] = self.timings.get(f"compile_{name}_s")
             out[f"{name}_s"] = best
@@ -812,6 +909,53 @@ def horizon_study(sep: Separator, snapshots: Snapshots, protocol: Protocol, hori
             "snapshot_time_s": np.asarray(snapshots.machine_time).tolist(), "dt_s": float(sep.system.dt)}
 
 
+# ---------------------------------------------------------------- anchor data
+
+#: The committed anchor (``experiments/window_production.py`` writes it): {"scales": [c_k, c_h], ...}.
+ANCHOR_PATH = Path(__file__).resolve().parents[2] / "experiments" / "results" / "window" / "anchor.json"
+#: The committed device report (hard G1, G2 of every run at the calibrated model, ``rsm.table``).
+REPORT_DATA_PATH = Path(__file__).resolve().parents[2] / "experiments" / "results" / "device" / "report_data.json"
+
+
+def hard_outcomes(design, path: str | Path | None = None) -> dict:
+    """The hard G1 (product basis) and G2 (rescored at the calibrated F0) of jaxdem's full 1 s
+    runs at ``design`` (A, B, C) from the committed report (``rsm.table``): per plan, mean and sd
+    (ddof 1; None with one plan). ConfigError naming ``design`` when there is no run there."""
+    p = REPORT_DATA_PATH if path is None else Path(path)
+    try:
+        table = json.loads(p.read_text())["rsm"]["table"]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ConfigError(f"hard outcomes: cannot read rsm.table from {p}: {exc}") from None
+    want = [float(v) for v in design]
+    rows = [r for r in table if np.allclose(r["design"], want, rtol=0, atol=1e-6)]
+    if not rows:
+        raise ConfigError(f"design: no full run at {want} in {p}")
+    out = {"design": want, "plans": [int(r["plan"]) for r in rows], "n": len(rows)}
+    for q in ("G1", "G2"):
+        v = np.array([float(r[q]) for r in rows])
+        out[q] = v.tolist()
+        out[f"{q}_mean"] = float(v.mean())
+        out[f"{q}_sd"] = float(v.std(ddof=1)) if len(v) > 1 else None
+    return out
+
+
+def load_scales(path: str | Path | None = None) -> tuple[tuple[float, float], str]:
+    """((c_k, c_h), source): the committed anchor's scales, or (1, 1) with the reason when the
+    default file is missing. An explicit path that is missing or malformed raises ConfigError
+    naming ``anchor``."""
+    explicit = path is not None
+    p = ANCHOR_PATH if path is None else Path(path)
+    if not p.exists() and not explicit:
+        return (1.0, 1.0), f"no anchor ({p.name} is missing): the window's own level"
+    try:
+        sc = [float(v) for v in json.loads(p.read_text())["scales"]]
+        if len(sc) != 2 or not all(math.isfinite(v) and v > 0 for v in sc):
+            raise ValueError(f"need two finite positive scales, got {sc}")
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ConfigError(f"anchor: cannot read scales [c_k, c_h] from {p}: {exc}") from None
+    return (sc[0], sc[1]), str(p.name)
+
+
 # ---------------------------------------------------------------- cases and the CLI's objective
 
 def bottom_case(feed_mass: float = 0.01, plan: int = 0, design=(110.0, 3.0, 5.0), config: SeparatorConfig = SLICE,
@@ -845,19 +989,28 @@ def bottom_case(feed_mass: float = 0.01, plan: int = 0, design=(110.0, 3.0, 5.0)
 
 
 def make_window(sep: Separator, protocol: Protocol, *, snapshots: int, warmup: int, spacing: int, plans: int | None = None,
-                config: WindowConfig = WindowConfig(), scalarisation=None, name: str = "device") -> DeviceWindow:
+                config: WindowConfig = WindowConfig(), scalarisation=None, name: str = "device",
+                scales=(1.0, 1.0)) -> DeviceWindow:
     """Collect the snapshots of ``sep`` and build its :class:`DeviceWindow`."""
     config.check()
     snaps = collect_snapshots(sep, snapshots, warmup, spacing)
     return DeviceWindow(sep, snaps, protocol, config, plans=snapshots if plans is None else plans,
-                        scalarisation=scalarisation, name=name)
+                        scalarisation=scalarisation, name=name, scales=scales)
 
 
-def make_objective(start=(110.0, 3.0, 5.0), horizon: int | None = None, plans: int | None = None, seed: int = 0, *,
+def make_objective(start=(110.0, 3.0, 5.0), horizon: int | None = None, plans: int | None = None, seed: int = 0,
+                   **options):
+    """The device objective of ``python -m design.optimise --objective device``: the
+    :class:`design.optimise.DesignObjective` of :func:`device_window` (same arguments)."""
+    return device_window(start, horizon, plans, seed, **options).objective()
+
+
+def device_window(start=(110.0, 3.0, 5.0), horizon: int | None = None, plans: int | None = None, seed: int = 0, *,
                    case: str = "slice", snapshots: int | None = None, warmup_time: float | None = None,
                    spacing_time: float | None = None, config: WindowConfig | None = None, scalarisation=None,
-                   measure_cost: bool = True, feed_mass: float | None = None, flesh_strength: float | None = None):
-    """The device objective of ``python -m design.optimise --objective device`` (module docstring).
+                   measure_cost: bool = True, feed_mass: float | None = None, flesh_strength: float | None = None,
+                   scales=None):
+    """The device window behind ``python -m design.optimise --objective device`` (module docstring).
 
     ``case``: "slice" (the production model, ``separator.PRODUCTION`` with the adopted calibration's
     strength, pulp, drainage depth and F0, ``calibration.calibrated_model``, fed by mixture plan ``seed``; warm-up
@@ -867,8 +1020,9 @@ def make_objective(start=(110.0, 3.0, 5.0), horizon: int | None = None, plans: i
     warm-up 0.05 s, spacing 0.0065 s: the bed has landed and the first blade sweeps it). ``flesh_strength`` (Pa): the flesh bonds' sigma_c = tau_c
     (default: the calibrated model's for "slice", ``bodies.FLESH_STRENGTH`` for "small"). At the production size the warm-up is ~1.8e4 steps of the
     full slice (minutes to tens of minutes on a CPU). ``measure_cost``: time one value and one
-    value-and-gradient call (``DeviceWindow.measure``) for ``grad_cost``. Returns a
-    :class:`design.optimise.DesignObjective`."""
+    value-and-gradient call (``DeviceWindow.measure``) for ``grad_cost``. ``scales`` (c_k, c_h):
+    the anchor (module docstring); None reads the committed one (:func:`load_scales`; (1, 1)
+    where there is none). Returns the :class:`DeviceWindow` (cost measured when ``measure_cost``)."""
     from design.optimise import DEFAULT_HORIZON, DEFAULT_PLANS, RANGES
     H = DEFAULT_HORIZON if horizon is None else horizon
     K = DEFAULT_PLANS if plans is None else plans
@@ -913,10 +1067,11 @@ def make_objective(start=(110.0, 3.0, 5.0), horizon: int | None = None, plans: i
         raise ConfigError(f"case: must be 'slice' or 'small', got {case!r}")
     if not (math.isfinite(warm) and warm >= 0 and math.isfinite(spacing) and spacing > 0):
         raise ConfigError(f"warmup_time/spacing_time: need warmup >= 0 and spacing > 0 s, got {warm}, {spacing}")
+    sc = load_scales()[0] if scales is None else scales
     win = make_window(sep, protocol, snapshots=S, warmup=int(round(warm / dt)), spacing=max(1, int(round(spacing / dt))),
-                      plans=K, config=cfg, scalarisation=scalarisation, name=f"device-{case} plan {seed}")
+                      plans=K, config=cfg, scalarisation=scalarisation, name=f"device-{case} plan {seed}", scales=sc)
     if measure_cost:
         from design.optimise import natural_to_coded
         x0 = jnp.asarray(natural_to_coded([a, b, c], list(RANGES.values())), dtype)
         win.measure(x0, jax.random.PRNGKey(seed), modes=(cfg.mode,))
-    return win.objective()
+    return win

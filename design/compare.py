@@ -1,0 +1,161 @@
+"""Gradient optimisations against the response-surface optimum they are checked against.
+
+Issue 12, section 6: each optimiser run (the JSON of ``python -m design.optimise --json``) is
+compared with the reference RSM optimum (``rsm_optimum.json``): the distance between the final
+design and the reference in coded units, the objective at both designs on the RSM's own surface,
+and the cost. The RSM surface is rebuilt from the reference file's coefficients (coded units,
+untransformed, as ``jaxdem.device.report.rsm_section`` fits it):
+
+    y(x) = b_0 + sum_t b_t prod_{f in t} x_f        (the terms of ``design.rsm.quadratic_terms``)
+
+and its desirability uses the reference's goals (``models.*.goal``), so the surface's D at the
+reference optimum is the reference's own ``predicted.desirability`` (tested to 1e-9).
+
+Shapes: x coded (n, 3) or (3,) in the order A, B, C.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from jaxdem.errors import ConfigError
+
+from .desirability import Goal, desirability, overall
+from .doe import natural_to_coded
+from .rsm import term_matrix
+
+__all__ = ["RSMSurface", "load_surface", "compare_run", "compare_runs", "markdown", "figure"]
+
+FACTORS = ("A", "B", "C")
+RANGES = {"A": (70.0, 150.0), "B": (1.0, 5.0), "C": (0.0, 10.0)}   # design.optimise.RANGES
+
+
+class RSMSurface:
+    """The reference RSM: ``predict(x_coded) -> {response: (n,)}``, ``desirability(x_coded) ->
+    (n,)`` with the reference's goals, ``optimum`` (natural A, B, C), ``source``."""
+
+    def __init__(self, coefficients: Mapping[str, Mapping[str, float]], goals: Mapping[str, Goal],
+                 optimum: Mapping[str, float], source: str):
+        self.coefficients = {r: dict(c) for r, c in coefficients.items()}
+        self.goals = dict(goals)
+        self.optimum = {f: float(optimum[f]) for f in FACTORS}
+        self.source = source
+
+    def predict(self, x) -> dict:
+        x = np.atleast_2d(np.asarray(x, float))
+        out = {}
+        for r, c in self.coefficients.items():
+            terms = [t for t in c if t != "Intercept"]
+            b = np.array([float(c["Intercept"])] + [float(c[t]) for t in terms])
+            out[r] = term_matrix(x, FACTORS, terms) @ b
+        return out
+
+    def desirability(self, x) -> np.ndarray:
+        y = self.predict(x)
+        return overall([desirability(y[r], g) for r, g in self.goals.items()])
+
+
+def load_surface(path: str | Path | None = None) -> RSMSurface:
+    """The reference RSM from ``rsm_optimum.json`` (default ``design.optimise.REFERENCE_PATH``);
+    ConfigError naming ``reference`` when it lacks the coefficients or goals."""
+    from .optimise import REFERENCE_PATH, reference_goals
+    p = Path(REFERENCE_PATH if path is None else path)
+    try:
+        data = json.loads(p.read_text())
+        coefs = {r: data["models"][r]["coefficients"] for r in ("G1", "G2")}
+        optimum = data["optimum"]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ConfigError(f"reference: cannot read the RSM's coefficients and optimum from {p}: {exc}") from None
+    goals, _ = reference_goals(p)
+    return RSMSurface(coefs, goals, optimum, str(p.name))
+
+
+def _coded(d: Mapping[str, float]) -> np.ndarray:
+    return natural_to_coded([float(d[f]) for f in FACTORS], list(RANGES.values()))
+
+
+def compare_run(run: Mapping, surface: RSMSurface, label: str = "") -> dict:
+    """One optimiser run against the reference: start and final designs (natural and coded), the
+    coded distance of the final design to the reference optimum and to the paper's optimum
+    (117.53, 5, 10), the RSM surface's G1, G2, D at start, final and reference, the surrogate's
+    final G1, G2, D (the run's own objective), iterations and cost."""
+    traj = run["trajectory"]
+    start, final = traj[0], run["final"]
+    ref = surface.optimum
+    x_s, x_f, x_r = _coded(start), _coded(final), _coded(ref)
+    x_p = _coded({"A": 117.53, "B": 5.0, "C": 10.0})
+    pts = np.stack([x_s, x_f, x_r])
+    y, D = surface.predict(pts), surface.desirability(pts)
+    at = lambda i: {"G1": float(y["G1"][i]), "G2": float(y["G2"][i]), "desirability": float(D[i])}
+    return {"label": label, "start": {f: float(start[f]) for f in FACTORS},
+            "final": {f: float(final[f]) for f in FACTORS}, "reference": ref,
+            "distance_coded": float(np.linalg.norm(x_f - x_r)),
+            "distance_coded_start": float(np.linalg.norm(x_s - x_r)),
+            "distance_coded_paper": float(np.linalg.norm(x_f - x_p)),
+            "rsm_at_start": at(0), "rsm_at_final": at(1), "rsm_at_reference": at(2),
+            "surrogate_final": {k: float(final[k]) for k in ("G1", "G2", "desirability")},
+            "iterates": len(traj), "cost": dict(run["cost"]),
+            "trajectory_coded": [_coded(t).tolist() for t in traj]}
+
+
+def compare_runs(runs: Mapping[str, Mapping], surface: RSMSurface) -> dict:
+    """{label: :func:`compare_run`} and the surface's reference D."""
+    return {"reference": surface.optimum, "reference_source": surface.source,
+            "reference_desirability": float(surface.desirability(_coded(surface.optimum))[0]),
+            "runs": {k: compare_run(r, surface, k) for k, r in sorted(runs.items())}}
+
+
+def markdown(summary: dict) -> str:
+    """The comparison table, every number from ``summary``."""
+    ref = summary["reference"]
+    lines = [f"Reference: the RSM optimum A {ref['A']:.2f} r/min, B {ref['B']:.2f} mm, C {ref['C']:.2f} deg "
+             f"({summary['reference_source']}; its surface's D there {summary['reference_desirability']:.3f}).", "",
+             "| run | start A/B/C | final A/B/C | coded distance to the RSM optimum (start -> final) | to the paper's 117.53/5/10 "
+             "| surrogate G1, G2, D at final | RSM surface G1, G2, D at final | iterates | full-run equivalents | wall s |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for k, r in summary["runs"].items():
+        s, f, sf, rf, c = r["start"], r["final"], r["surrogate_final"], r["rsm_at_final"], r["cost"]
+        fre = "n/a" if c.get("full_run_equivalents") is None else f"{c['full_run_equivalents']:.2f}"
+        lines.append(f"| {k} | {s['A']:.0f}/{s['B']:.1f}/{s['C']:.1f} | {f['A']:.1f}/{f['B']:.2f}/{f['C']:.2f} | "
+                     f"{r['distance_coded_start']:.2f} -> {r['distance_coded']:.2f} | {r['distance_coded_paper']:.2f} | "
+                     f"{sf['G1']:.2f}, {sf['G2']:.2f}, {sf['desirability']:.3f} | "
+                     f"{rf['G1']:.2f}, {rf['G2']:.2f}, {rf['desirability']:.3f} | {r['iterates']} | {fre} | "
+                     f"{c['wall_s']:.0f} |")
+    return "\n".join(lines) + "\n"
+
+
+def figure(summary: dict, surface: RSMSurface, path: str | Path, grid: int = 81) -> str:
+    """Trajectories on the RSM's desirability contours: A-B at the reference's C and A-C at its B."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    ref = _coded(surface.optimum)
+    u = np.linspace(-1, 1, grid)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.6))
+    for ax, (j, name) in zip(axes, ((1, "B"), (2, "C"))):
+        U, V = np.meshgrid(u, u)
+        X = np.tile(ref, (U.size, 1))
+        X[:, 0], X[:, j] = U.ravel(), V.ravel()
+        D = surface.desirability(X).reshape(U.shape)
+        cs = ax.contourf(U, V, D, levels=np.linspace(0, 1, 11), cmap="viridis")
+        for i, (k, r) in enumerate(summary["runs"].items()):
+            t = np.array(r["trajectory_coded"])
+            ax.plot(t[:, 0], t[:, j], "-o", ms=3, color=f"C{(i + 1) % 10}", label=k)
+            ax.plot(t[-1, 0], t[-1, j], "s", ms=7, color=f"C{(i + 1) % 10}", mec="k")
+        ax.plot(ref[0], ref[j], "*", ms=14, color="w", mec="k", label="RSM optimum")
+        p = _coded({"A": 117.53, "B": 5.0, "C": 10.0})
+        ax.plot(p[0], p[j], "P", ms=10, color="r", mec="k", label="paper 117.53/5/10")
+        ax.set_xlabel("A (coded)")
+        ax.set_ylabel(f"{name} (coded)")
+        other = "C" if name == "B" else "B"
+        ax.set_title(f"RSM desirability, {other} at the RSM optimum's; runs projected", fontsize=9)
+        ax.set_xlim(-1.05, 1.05)
+        ax.set_ylim(-1.05, 1.05)
+    axes[1].legend(fontsize=7, loc="lower left")
+    fig.colorbar(cs, ax=axes, label="D (RSM surface)")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return str(path)

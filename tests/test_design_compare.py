@@ -1,0 +1,58 @@
+"""design.compare: the reference RSM rebuilt from its committed coefficients reproduces the
+reference's own predicted responses and desirability at its optimum; a run's distances and the
+surface values are computed on the coded box."""
+import json
+
+import numpy as np
+import pytest
+
+from design import compare as C
+from design import optimise as op
+from design.rsm import fit_rsm
+from jaxdem.errors import ConfigError
+
+
+def test_surface_reproduces_the_reference_prediction():
+    s = C.load_surface()
+    data = json.loads(op.REFERENCE_PATH.read_text())
+    x = C._coded(data["optimum"])
+    y = s.predict(x)
+    assert float(y["G1"][0]) == pytest.approx(data["predicted"]["G1"], abs=1e-9)
+    assert float(y["G2"][0]) == pytest.approx(data["predicted"]["G2"], abs=1e-9)
+    assert float(s.desirability(x)[0]) == pytest.approx(data["predicted"]["desirability"], abs=1e-9)
+
+
+def test_surface_equals_design_rsm_on_a_known_quadratic():
+    """Coefficients written out by design.rsm and read back predict what the fitted model does."""
+    rng = np.random.default_rng(3)
+    x = rng.uniform(-1, 1, (30, 3))
+    y = 2 + x[:, 0] - 0.5 * x[:, 1] * x[:, 2] + 0.3 * x[:, 0] ** 2 + 0.01 * rng.standard_normal(30)
+    m = fit_rsm(x, y, C.FACTORS)
+    coef = {k: v["estimate"] for k, v in m.coefficients().items()}
+    s = C.RSMSurface({"G1": coef, "G2": coef}, op.table8_goals(),
+                     {"A": 110, "B": 3, "C": 5}, "test")
+    xt = rng.uniform(-1, 1, (7, 3))
+    np.testing.assert_allclose(s.predict(xt)["G1"], m.predict(xt), rtol=1e-12)
+
+
+def test_compare_run_distances_and_table():
+    s = C.load_surface()
+    ref = s.optimum
+    run = {"trajectory": [{"A": 110.0, "B": 3.0, "C": 5.0}, {"A": 150.0, "B": 1.0, "C": 0.0}],
+           "final": {"A": 150.0, "B": 1.0, "C": 0.0, "G1": 1.0, "G2": 2.0, "desirability": 0.5},
+           "cost": {"forward_steps": 10, "full_run_equivalents": 0.1, "wall_s": 3.0}}
+    r = C.compare_run(run, s, "x")
+    xr = C._coded(ref)
+    assert r["distance_coded"] == pytest.approx(np.linalg.norm(np.array([1, -1, -1]) - xr), rel=1e-12)
+    assert r["distance_coded_start"] == pytest.approx(np.linalg.norm(xr), rel=1e-12)
+    assert r["rsm_at_reference"]["desirability"] == pytest.approx(
+        json.loads(op.REFERENCE_PATH.read_text())["predicted"]["desirability"], abs=1e-9)
+    text = C.markdown(C.compare_runs({"x": run}, s))
+    assert f"{r['distance_coded']:.2f}" in text and "150.0/1.00/0.00" in text
+
+
+def test_load_surface_errors_name_the_reference(tmp_path):
+    p = tmp_path / "r.json"
+    p.write_text('{"optimum": {"A": 100, "B": 3, "C": 5}}')
+    with pytest.raises(ConfigError, match="reference: cannot read the RSM"):
+        C.load_surface(p)
