@@ -395,3 +395,30 @@ def test_anchor_sets_the_level_without_recompiling(small):
         assert win.traces["window"] == traces["window"] + 1        # the rates function, once; value reused
     finally:
         win.scales = saved
+
+
+def _rec(design, sur, se, hard, n=1):
+    h = hard if isinstance(hard[0], list) else [[hard[0]], [hard[1]]]
+    return {"design": list(design), "scales": [1.0, 1.0],
+            "surrogate": {"responses": {"G1": sur[0], "G2": sur[1]}, "responses_se": {"G1": se, "G2": se}},
+            "hard": {"G1_mean": float(np.mean(h[0])), "G2_mean": float(np.mean(h[1])), "n": len(h[0]),
+                     "plans": list(range(len(h[0]))), "G1": h[0], "G2": h[1]}}
+
+
+def test_tracking_effects_and_verdicts():
+    """A 2x2 in A and C at B = 3 plus a centre with 3 plans: the effects are the contrasts of the
+    point values, the hard se is the centre sd times the contrast's factor (1 here: two points a
+    side, one run each), and the verdicts follow the 2-se rule."""
+    recs = [_rec((110, 3, 5), (5.0, 5.0), 0.1, [[3.0, 4.0, 5.0], [4.0, 5.0, 6.0]]),
+            _rec((70, 3, 0), (8.0, 2.0), 0.1, (1.0, 3.0)), _rec((150, 3, 0), (2.0, 2.2), 0.1, (9.0, 3.5)),
+            _rec((70, 3, 10), (8.0, 6.0), 0.1, (1.0, 9.0)), _rec((150, 3, 10), (2.0, 6.2), 0.1, (9.0, 9.5))]
+    t = W.tracking(recs)
+    e = t["effects"]
+    assert set(e) == {"G1_A", "G1_C", "G2_A", "G2_C"}          # no B or AB contrast at B = 3 only
+    assert e["G1_A"]["surrogate"] == pytest.approx(-6.0) and e["G1_A"]["hard"] == pytest.approx(8.0)
+    assert e["G1_A"]["hard_se"] == pytest.approx(1.0) and e["G1_A"]["surrogate_se"] == pytest.approx(0.1)
+    assert e["G1_A"]["verdict"] == "opposite"
+    assert e["G2_C"]["verdict"] == "same sign"                  # +4 and +6 against se 0.1 and 1
+    assert e["G2_A"]["verdict"] == "unresolved (full runs)"     # hard +0.5 against se 1
+    assert e["G1_C"]["verdict"].startswith("unresolved")
+    assert len(t["points"]) == 5 and t["hard_sd_centre"]["G1"] == pytest.approx(1.0)

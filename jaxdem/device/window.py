@@ -82,12 +82,14 @@ see too few hard passes to compare; ``experiments/results/window/horizon.json``)
 
 Anchor (:func:`solve_scales`, :meth:`DeviceWindow.anchor`, ``scales``)
 -------------------------------------------------------------------
-The constant-rate model's *level* is not the hard outcome's: on the production slice at the
-centre (110 r/min, 3 mm, 5 deg, plan 0, snapshots 0.35 s in) the unanchored surrogate gives
-G1 0.19 % and G2 0.33 % where the full 1 s runs give 4.0 % and 3.9 % (3 plans): the windows see
-the freshly fed bed at its fastest sieving, and the seeds' rare pinches hardly ever fall inside a
-1.3 ms window. Both levels sit below the desirability's lower bounds, where d = 1 and the
-gradient is zero. So the surrogate is anchored, multiplicatively, at one design: the rates are
+The constant-rate model's *level* is not the hard outcome's. On the production slice at the
+centre (``experiments/results/window/anchor.json``: ``window_responses`` against ``targets``,
+the full 1 s runs' mean over 3 plans) the unanchored surrogate's G1 is a few times too low (the
+windows see the bed shortly after the feed, at its fastest sieving) and its G2 about a
+hundred times too low (the seeds' rare pinches, which carry the Weibull hazard (F/F0)^m, hardly
+ever fall inside a 1.3 ms window; the hazard the windows do see is that of ordinary loads). Near
+or below the desirability's lower bounds d = 1 and the gradient is zero (the first unanchored
+optimiser step at the centre reached D = 1). So the surrogate is anchored, multiplicatively, at one design: the rates are
 scaled, k -> c_k k and h_b -> c_h h_b, with (c_k, c_h) solved so that the surrogate equals the
 hard outcomes of full runs at the anchoring design (the centre, where jaxdem has 3 plans), then
 held fixed over the design space. The window thus supplies the design's *relative* change of
@@ -169,7 +171,7 @@ from .separator import (SLICE, Separator, SeparatorConfig, device_params_of, dev
 
 __all__ = ["Protocol", "WindowConfig", "Snapshots", "DeviceWindow", "design_from_coded", "survival",
            "surrogate_responses", "window_rates", "free_factor", "screen_band", "sliding_speed", "seed_hazard",
-           "collect_snapshots", "common_neighbours", "scale_rates", "solve_scales", "hard_outcomes", "load_scales",
+           "collect_snapshots", "common_neighbours", "scale_rates", "solve_scales", "hard_outcomes", "load_scales", "tracking", "design_coded",
            "ANCHOR_PATH", "bottom_case", "make_window", "make_objective", "device_window",
            "gradient_statistics", "horizon_study", "mean_responses", "delta_pseudo_values", "DEFAULT_MODE", "DEFAULT_BAND_WIDTH",
            "DEFAULT_BOND_SMOOTH", "RESPONSES"]
@@ -954,6 +956,61 @@ def load_scales(path: str | Path | None = None) -> tuple[tuple[float, float], st
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise ConfigError(f"anchor: cannot read scales [c_k, c_h] from {p}: {exc}") from None
     return (sc[0], sc[1]), str(p.name)
+
+
+def tracking(results, centre=(110.0, 3.0, 5.0)) -> dict:
+    """Issue 12 section 2: does the anchored surrogate's change with the design track the hard
+    G1, G2 of full runs? ``results``: the ``experiments.window_production`` records (one per
+    design, each with its own warm-up at that design, and ``hard`` the full runs there). Per
+    point: surrogate G1, G2 (with the delta-method se over the snapshots) and hard G1, G2 (plan
+    mean, n). Main effects (``report.EFFECTS``, the +-1 contrasts over the points that have
+    them, centre excluded), for the surrogate with se from the points' se, for the hard outcomes
+    with se from the centre plans' sd (the per-run scatter, as the device report does). A pair of
+    effects is compared only where both exceed 2 se: "same sign" or "opposite"; else
+    "unresolved" (naming which side)."""
+    from .report import EFFECTS, _effect
+    pts = []
+    for r in results:
+        if r.get("hard") is None:
+            continue
+        sur = r["surrogate"]
+        pts.append({"design": r["design"], "coded": list(np.asarray(design_coded(r["design"]))),
+                    "surrogate_G1": sur["responses"]["G1"], "surrogate_G2": sur["responses"]["G2"],
+                    "surrogate_G1_se": sur["responses_se"]["G1"], "surrogate_G2_se": sur["responses_se"]["G2"],
+                    "hard_G1": r["hard"]["G1_mean"], "hard_G2": r["hard"]["G2_mean"], "n": r["hard"]["n"],
+                    "plans": r["hard"]["plans"], "scales": r["scales"]})
+    c = next((p for p in pts if np.allclose(p["design"], centre)), None)
+    sd = ({q: (None if c is None or c["n"] < 2 else float(np.std(
+        next(r for r in results if np.allclose(r["design"], centre))["hard"][q], ddof=1))) for q in ("G1", "G2")})
+    edge = [p for p in pts if c is None or p is not c]
+    effects = {}
+    for q in ("G1", "G2"):
+        for name, contrast in EFFECTS.items():
+            hard = _effect([{**p, "v": p[f"hard_{q}"], "n": p["n"]} for p in edge], "v", contrast)
+            hi = [p for p in edge if contrast(p["coded"]) > 0]
+            lo = [p for p in edge if contrast(p["coded"]) < 0]
+            if hard is None or not hi or not lo:
+                continue
+            e_s = np.mean([p[f"surrogate_{q}"] for p in hi]) - np.mean([p[f"surrogate_{q}"] for p in lo])
+            ses = [p[f"surrogate_{q}_se"] for p in hi + lo]
+            se_s = (None if any(v is None for v in ses) else float(np.sqrt(
+                sum(p[f"surrogate_{q}_se"] ** 2 for p in hi) / len(hi) ** 2
+                + sum(p[f"surrogate_{q}_se"] ** 2 for p in lo) / len(lo) ** 2)))
+            e_h, f_h = hard
+            se_h = None if sd[q] is None else sd[q] * f_h
+            res_s = se_s is not None and abs(e_s) > 2 * se_s
+            res_h = se_h is not None and abs(e_h) > 2 * se_h
+            verdict = ("same sign" if np.sign(e_s) == np.sign(e_h) else "opposite") if (res_s and res_h) else \
+                "unresolved (" + " and ".join(w for w, ok in (("surrogate", res_s), ("full runs", res_h)) if not ok) + ")"
+            effects[f"{q}_{name}"] = {"surrogate": float(e_s), "surrogate_se": se_s, "hard": float(e_h),
+                                      "hard_se": se_h, "pairs": [len(hi), len(lo)], "verdict": verdict}
+    return {"points": pts, "hard_sd_centre": sd, "effects": effects}
+
+
+def design_coded(design) -> np.ndarray:
+    """Coded (3,) of natural (A, B, C) on the design box."""
+    d = np.asarray(design, float)
+    return (d - 0.5 * (_CODED_LO + _CODED_HI)) / (0.5 * (_CODED_HI - _CODED_LO))
 
 
 # ---------------------------------------------------------------- cases and the CLI's objective
