@@ -107,9 +107,13 @@ which returns a :class:`DesignObjective`; ``--objective test`` is :func:`synthet
 an Adam run of N iterations (:func:`equal_budget`); its trajectory's ``objective`` is then the
 mean of the two perturbed values, its ``grad`` the SPSA estimate, and the last entry (the
 averaged design, where no estimate is made) has ``grad`` null.  ``forward_steps`` sums the
-objective's ``aux["forward_steps"]`` and the re-warming's; ``full_run_equivalents`` is
+objective's ``aux["forward_steps"]``, the re-warming's and the objective's ``setup_steps`` (a
+window's warm-up and snapshots; also given alone as ``setup_steps``); ``full_run_equivalents`` is
 forward_steps / ``full_run_steps`` (0 when nothing was simulated, null when the objective does
-not state ``full_run_steps``); ``wall_s`` includes building the objective and compiling.
+not state ``full_run_steps``); ``work_full_run_equivalents`` also charges each gradient window
+``grad_cost`` windows' worth of steps (``gradient_steps``: the steps of the windows whose
+gradient was taken); ``stop`` is the stopping rule that ended the run; ``wall_s`` includes
+building the objective and compiling.
 """
 from __future__ import annotations
 
@@ -311,12 +315,15 @@ class DesignObjective(NamedTuple):
     full_run_steps: time steps of one full 1 s production run (cost unit), or None
     grad_cost: cost of one value_and_grad in value evaluations (SPSA's budget); 4 by default,
         the forward-mode count (a primal and 3 tangents); a window states its measured ratio.
+    setup_steps: time steps simulated to build the objective (a window's warm-up run and
+        snapshots), charged once to every optimisation that builds it.
     """
     value_and_grad: Callable
     value: Callable | None = None
     rewarm: Callable | None = None
     full_run_steps: int | None = None
     grad_cost: float = 4.0
+    setup_steps: int = 0
 
 
 def _host(tree):
@@ -609,7 +616,7 @@ def minimise(objective: DesignObjective, x0, *, box: Box | None = None,
     sched = make_schedule(config.schedule, config.learning_rate, config.max_iterations, config.final_lr_fraction)
     opt = projected_adam(box, sched, config.b1, config.b2)
     state = opt.init(x)
-    cost = {"value_calls": 0, "grad_calls": 0, "evaluations": 0.0, "forward_steps": 0}
+    cost = {"value_calls": 0, "grad_calls": 0, "evaluations": 0.0, "forward_steps": 0, "gradient_steps": 0}
     traj, values, small, reason = [], [], 0, "max_iterations"
     t0 = time.perf_counter()
     for i in range(config.max_iterations + 1):
@@ -620,6 +627,7 @@ def minimise(objective: DesignObjective, x0, *, box: Box | None = None,
         cost["grad_calls"] += 1
         cost["evaluations"] += objective.grad_cost
         cost["forward_steps"] += int(aux.get("forward_steps", 0) or 0)
+        cost["gradient_steps"] += int(aux.get("forward_steps", 0) or 0)
         _finite_or_raise(i, v, g, aux, "minimise")
         rec = _record(box, i, x, v, g, aux, float(sched(i)))
         traj.append(rec)
@@ -690,7 +698,7 @@ def spsa(objective: DesignObjective, x0, budget: float, *, box: Box | None = Non
     if not (np.isfinite(budget) and iters >= 1):
         raise ConfigError(f"budget: {budget} evaluations leave no SPSA iteration "
                           f"(need >= {vcost * (3 + 2 * config.calibration):g})")
-    cost = {"value_calls": 0, "grad_calls": 0, "evaluations": 0.0, "forward_steps": 0}
+    cost = {"value_calls": 0, "grad_calls": 0, "evaluations": 0.0, "forward_steps": 0, "gradient_steps": 0}
     lo, hi = np.asarray(box.lo, float), np.asarray(box.hi, float)
 
     def f(xv, k):
@@ -702,6 +710,8 @@ def spsa(objective: DesignObjective, x0, budget: float, *, box: Box | None = Non
         cost["value_calls"] += 1
         cost["evaluations"] += vcost
         cost["forward_steps"] += int(aux.get("forward_steps", 0) or 0)
+        if not use_value:
+            cost["gradient_steps"] += int(aux.get("forward_steps", 0) or 0)
         return float(v), aux
 
     def estimate(xv, k, c, pkey, it):
@@ -953,8 +963,12 @@ def run_args(args: argparse.Namespace) -> dict:
         step0 = {} if args.learning_rate is None else {"step0": args.learning_rate}
         res = spsa(obj, x0, equal_budget(obj, iters), config=SPSAConfig(**step0), key=key)
     wall = time.perf_counter() - t0
-    steps = int(res.cost["forward_steps"])
-    fre = 0.0 if steps == 0 else (steps / obj.full_run_steps if obj.full_run_steps else None)
+    setup = int(getattr(obj, "setup_steps", 0) or 0)
+    steps = int(res.cost["forward_steps"]) + setup
+    # the work of a gradient window is grad_cost windows' worth of steps: (grad_cost - 1) more
+    work = steps + (float(obj.grad_cost) - 1.0) * int(res.cost["gradient_steps"])
+    per_run = (lambda n: 0.0 if n == 0 else (n / obj.full_run_steps if obj.full_run_steps else None))
+    fre, wfre = per_run(steps), per_run(work)
     return {
         "trajectory": [{**to_natural(r["x"]), "objective": r["value"], "grad": grad_natural(r["grad"])}
                        for r in res.trajectory],
@@ -962,7 +976,9 @@ def run_args(args: argparse.Namespace) -> dict:
         "reference": ref, "reference_source": ref_src,
         "goals": {n: {"kind": g.kind, "low": g.low, "high": g.high} for n, g in goals.items()},
         "goals_source": goals_src,
-        "cost": {"forward_steps": steps, "full_run_equivalents": fre, "wall_s": wall},
+        "cost": {"forward_steps": steps, "full_run_equivalents": fre, "wall_s": wall, "setup_steps": setup,
+                 "gradient_steps": int(res.cost["gradient_steps"]), "grad_cost": float(obj.grad_cost),
+                 "work_full_run_equivalents": wfre, "stop": res.stop_reason},
     }
 
 

@@ -364,7 +364,8 @@ def test_optimise_cli_prints_strict_contract_json(tmp_path):
     assert res["goals"] == {n: {"kind": "min", "low": g.low, "high": g.high} for n, g in GOALS.items()}
     assert set(res["final"]) == {"A", "B", "C", "G1", "G2", "desirability"}
     assert res["reference"] == {"A": 118.0, "B": 5.0, "C": 10.0}
-    assert set(res["cost"]) == {"forward_steps", "full_run_equivalents", "wall_s"}
+    assert set(res["cost"]) == {"forward_steps", "full_run_equivalents", "wall_s", "setup_steps", "gradient_steps",
+                                "grad_cost", "work_full_run_equivalents", "stop"}
     assert res["cost"]["forward_steps"] == 0 and res["cost"]["wall_s"] > 0
     assert 2 <= len(res["trajectory"]) <= 13
     for t in res["trajectory"]:
@@ -376,6 +377,25 @@ def test_optimise_cli_prints_strict_contract_json(tmp_path):
     _, g, _ = op.synthetic_objective(3).value_and_grad(jnp.zeros(3), jax.random.PRNGKey(0))
     np.testing.assert_allclose(first["grad"], np.asarray(g) / np.array([40.0, 2.0, 5.0]), rtol=1e-12)
     assert res["final"]["desirability"] == pytest.approx(1 - res["trajectory"][-1]["objective"], abs=1e-12)
+
+
+def test_cost_charges_the_setup_and_the_gradient_work(monkeypatch):
+    """forward_steps = setup + window steps; work charges grad_cost windows per gradient window."""
+    base = op.synthetic_objective(3)
+
+    def vg(x, key):
+        v, g, aux = base.value_and_grad(x, key)
+        return v, g, {**aux, "forward_steps": 30}
+
+    obj = base._replace(value_and_grad=vg, full_run_steps=1000, grad_cost=3.0, setup_steps=500)
+    monkeypatch.setattr(op, "build_objective", lambda *a, **k: obj)
+    res = op.run(["--start", "110,3,5", "--objective", "test", "--iterations", "4"])
+    n = len(res["trajectory"])
+    c = res["cost"]
+    assert c["setup_steps"] == 500 and c["gradient_steps"] == 30 * n
+    assert c["forward_steps"] == 500 + 30 * n
+    assert c["full_run_equivalents"] == pytest.approx((500 + 30 * n) / 1000, rel=1e-15)
+    assert c["work_full_run_equivalents"] == pytest.approx((500 + 30 * n + 2 * 30 * n) / 1000, rel=1e-15)
 
 
 def test_gradcheck_cli_prints_strict_contract_json():

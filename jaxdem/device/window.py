@@ -630,6 +630,7 @@ class DeviceWindow:
         if tuple(self.scalarisation.names) != RESPONSES:
             raise ConfigError(f"scalarisation: responses must be {RESPONSES}, got {tuple(self.scalarisation.names)}")
         self.name = name
+        self.setup_steps = 0        # steps simulated to collect the snapshots (make_window sets it)
         self.scales = self._scales(scales)
         self.moves = 0
         self.traces = {"window": 0, "rewarm": 0}
@@ -849,7 +850,8 @@ class DeviceWindow:
         the measured ratio (``measure``) of the configured mode, else 4 (3 tangents + primal)."""
         from design.optimise import DesignObjective
         gc = grad_cost if grad_cost is not None else self.timings.get(f"{self.config.mode}_ratio", 4.0)
-        return DesignObjective(self.value_and_grad, self.value, self.rewarm, self.full_run_steps(), float(gc))
+        return DesignObjective(self.value_and_grad, self.value, self.rewarm, self.full_run_steps(), float(gc),
+                               int(self.setup_steps))
 
 
 # ---------------------------------------------------------------- studies
@@ -1051,8 +1053,10 @@ def make_window(sep: Separator, protocol: Protocol, *, snapshots: int, warmup: i
     """Collect the snapshots of ``sep`` and build its :class:`DeviceWindow`."""
     config.check()
     snaps = collect_snapshots(sep, snapshots, warmup, spacing)
-    return DeviceWindow(sep, snaps, protocol, config, plans=snapshots if plans is None else plans,
-                        scalarisation=scalarisation, name=name, scales=scales)
+    win = DeviceWindow(sep, snaps, protocol, config, plans=snapshots if plans is None else plans,
+                       scalarisation=scalarisation, name=name, scales=scales)
+    win.setup_steps = int(math.ceil(warmup / spacing)) * spacing + snapshots * spacing   # as collect_snapshots runs
+    return win
 
 
 def make_objective(start=(110.0, 3.0, 5.0), horizon: int | None = None, plans: int | None = None, seed: int = 0,
