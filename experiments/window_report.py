@@ -26,6 +26,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--dir", default="experiments/results/window")
     args = ap.parse_args(argv)
+    import numpy as np
     from jaxdem.device.window import tracking
     d = Path(args.dir)
     recs = [json.loads(p.read_text()) for p in sorted(d.glob("production_A*.json"))]
@@ -62,14 +63,21 @@ def main(argv=None) -> int:
         if centre.get("horizons"):
             L += ["", "Per-snapshot gradients of the anchored G1, G2 (mean +- sd over the snapshots, per coded unit) "
                   "and AD against central FD of the objective on the same snapshots:", "",
-                  "| H | dG1/dA | dG1/dB | dG1/dC | dG2/dA | dG2/dB | dG2/dC | AD-FD rel. error (A, B, C) |",
-                  "|---|---|---|---|---|---|---|---|"]
+                  "| H | dG1/dA | dG1/dB | dG1/dC | dG2/dA | dG2/dB | dG2/dC | objective AD (A, B, C) | FD | "
+                  "rel. error per component | in norm |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|"]
             for r in centre["horizons"]:
                 m, sd = r["mean"], r["sd"]
                 cells = [f"{m[i][j]:.3g} +- {_g(sd[i][j])}" for i in (2, 3) for j in range(3)]
-                rel = r.get("gradcheck", {}).get("rel_err")
-                L.append(f"| {r['horizon']} | " + " | ".join(cells) + " | " +
-                         ("n/a" if rel is None else ", ".join(f"{v:.3g}" for v in rel)) + " |")
+                gc = r.get("gradcheck")
+                if gc is None:
+                    tail = "n/a | n/a | n/a | n/a"
+                else:
+                    ad, fd = np.asarray(gc["ad"]), np.asarray(gc["fd"])
+                    norm = float(np.linalg.norm(ad - fd) / max(np.linalg.norm(ad), np.linalg.norm(fd)))
+                    tail = (", ".join(f"{v:.3g}" for v in ad) + " | " + ", ".join(f"{v:.3g}" for v in fd) + " | "
+                            + ", ".join(f"{v:.3g}" for v in gc["rel_err"]) + f" | {norm:.3g}")
+                L.append(f"| {r['horizon']} | " + " | ".join(cells) + " | " + tail + " |")
         if centre.get("cost"):
             c = centre["cost"]
             mem = c.get("memory", {})

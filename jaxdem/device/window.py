@@ -112,9 +112,12 @@ Measured on the small case (``experiments/window_horizon.py``; :func:`bottom_cas
 4 snapshots, float64, the project's 2-core CPU shared with other jobs, so absolute times are
 slow and noisy): value-and-gradient over value, forward 3.75x / 3.89x / 3.77x and checkpointed
 reverse 2.96x / 3.03x / 3.21x at H = 50 / 100 (3 snapshots) / 200; XLA temporaries 17 MB
-forward, 46 / 59 / 76 MB reverse (12.6 MB for the value). Reverse mode is the cheaper in time
-at every H measured, so it is the default (``DEFAULT_MODE``); forward mode keeps the memory
-flat in H.
+forward, 46 / 59 / 76 MB reverse (12.6 MB for the value). On the production slice (3 494
+sphere slots, 3 snapshots, H = 50, one core; ``experiments/results/window/production_report.md``,
+generated) the order is reversed and wide: forward mode costs a few values, checkpointed reverse
+mode several times more, with several times the temporaries (the per-step residuals of the
+contact stages of 3 494 spheres). Forward mode is therefore the default (``DEFAULT_MODE``), as
+measured where the optimiser runs; it also keeps the memory flat in H.
 
 Horizon (``design.optimise.DEFAULT_HORIZON`` = 50 steps, 1.3 ms). Same case, AD against central
 FD (h = 1e-4 coded) of the objective on the same snapshots: largest componentwise relative error
@@ -125,8 +128,11 @@ chaotic; the Hertz damping, whose coefficient goes as delta^(1/4), also has an u
 at contact onset; the two causes were not separated). The per-snapshot dk/dA is 1.30, 1.75,
 1.38, 1.30 /s at H = 50 (relative sd 0.15), one snapshot already 10x the others at H = 100,
 spread over 3 orders of magnitude with a change of sign at 400 and over 10 at 800. H = 50 is the largest window that passes 10 % in
-every component; more snapshots, not longer windows, reduce the variance. The production slice
-(a deeper bed) was not measured: rerun the study there before trusting H = 50 for it.
+every component; more snapshots, not longer windows, reduce the variance. On the production
+slice (the report above, from ``experiments.window_production --horizons 25,50,100``) AD and FD
+agree in norm at H = 25 and 50 and disagree at H = 100 (the speed component of the wrong sign),
+so H = 50 holds there too; the smallest component (dC) misses 10 % at H = 50 while its absolute
+error is a small fraction of the gradient's norm.
 
 Objective (:func:`make_objective`, :class:`DeviceWindow`): one sample is a window from one
 snapshot; an evaluation with key ``key`` takes K = ``plans`` distinct snapshots
@@ -178,8 +184,8 @@ __all__ = ["Protocol", "WindowConfig", "Snapshots", "DeviceWindow", "design_from
 
 #: Response order of the window (the scalarisation's names).
 RESPONSES = ("G1", "G2")
-#: Gradient mode chosen by measurement (module docstring: reverse was the cheaper in time).
-DEFAULT_MODE = "reverse"
+#: Gradient mode chosen by measurement on the production slice (module docstring: forward the cheaper).
+DEFAULT_MODE = "forward"
 #: m, width of the smooth screen band (a quarter of the hard sieve tolerance, 0.2 mm).
 DEFAULT_BAND_WIDTH = 5e-5
 #: Smooth bond-damage width in the window (``BondParams.smooth``).
