@@ -27,7 +27,7 @@ from .desirability import Goal, desirability, overall
 from .doe import natural_to_coded
 from .rsm import term_matrix
 
-__all__ = ["RSMSurface", "load_surface", "compare_run", "compare_runs", "markdown", "figure"]
+__all__ = ["RSMSurface", "load_surface", "compare_run", "compare_runs", "hard_desirability", "markdown", "figure"]
 
 FACTORS = ("A", "B", "C")
 RANGES = {"A": (70.0, 150.0), "B": (1.0, 5.0), "C": (0.0, 10.0)}   # design.optimise.RANGES
@@ -101,11 +101,27 @@ def compare_run(run: Mapping, surface: RSMSurface, label: str = "") -> dict:
             "trajectory_coded": [_coded(t).tolist() for t in traj]}
 
 
-def compare_runs(runs: Mapping[str, Mapping], surface: RSMSurface) -> dict:
-    """{label: :func:`compare_run`} and the surface's reference D."""
-    return {"reference": surface.optimum, "reference_source": surface.source,
-            "reference_desirability": float(surface.desirability(_coded(surface.optimum))[0]),
-            "runs": {k: compare_run(r, surface, k) for k, r in sorted(runs.items())}}
+def hard_desirability(hard: Mapping | None, surface: RSMSurface) -> dict | None:
+    """``hard`` ({G1_mean, G2_mean, ...}, full runs at a design) with the D of its plan means on
+    the reference's goals added; None stays None."""
+    if hard is None:
+        return None
+    d = overall([desirability(np.atleast_1d(hard[f"{r}_mean"]), g) for r, g in surface.goals.items()])
+    return {**hard, "desirability": float(d[0])}
+
+
+def compare_runs(runs: Mapping[str, Mapping], surface: RSMSurface, hard_at=None) -> dict:
+    """{label: :func:`compare_run`} and the surface's reference D; ``hard_at(design) -> dict |
+    None`` (optional) gives the full runs at a design (``jaxdem.device.window.hard_outcomes``),
+    added at each final design and at the reference with their D (:func:`hard_desirability`)."""
+    out = {"reference": surface.optimum, "reference_source": surface.source,
+           "reference_desirability": float(surface.desirability(_coded(surface.optimum))[0]),
+           "runs": {k: compare_run(r, surface, k) for k, r in sorted(runs.items())}}
+    if hard_at is not None:
+        out["hard_at_reference"] = hard_desirability(hard_at(surface.optimum), surface)
+        for r in out["runs"].values():
+            r["hard_at_final"] = hard_desirability(hard_at(r["final"]), surface)
+    return out
 
 
 def markdown(summary: dict) -> str:
@@ -114,16 +130,26 @@ def markdown(summary: dict) -> str:
     lines = [f"Reference: the RSM optimum A {ref['A']:.2f} r/min, B {ref['B']:.2f} mm, C {ref['C']:.2f} deg "
              f"({summary['reference_source']}; its surface's D there {summary['reference_desirability']:.3f}).", "",
              "| run | start A/B/C | final A/B/C | coded distance to the RSM optimum (start -> final) | to the paper's 117.53/5/10 "
-             "| surrogate G1, G2, D at final | RSM surface G1, G2, D at final | iterates | full-run equivalents | wall s |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "| surrogate G1, G2, D at final | RSM surface G1, G2, D at final | full runs G1, G2, D at final (plans) "
+             "| iterates | stop | full-run equivalents (steps; work) | wall s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for k, r in summary["runs"].items():
         s, f, sf, rf, c = r["start"], r["final"], r["surrogate_final"], r["rsm_at_final"], r["cost"]
         fre = "n/a" if c.get("full_run_equivalents") is None else f"{c['full_run_equivalents']:.2f}"
+        wre = c.get("work_full_run_equivalents")
+        fre += "" if wre is None else f"; {wre:.2f}"
+        h = r.get("hard_at_final")
+        hard = ("none run" if h is None else
+                f"{h['G1_mean']:.2f}, {h['G2_mean']:.2f}, {h['desirability']:.3f} ({h['n']})")
         lines.append(f"| {k} | {s['A']:.0f}/{s['B']:.1f}/{s['C']:.1f} | {f['A']:.1f}/{f['B']:.2f}/{f['C']:.2f} | "
                      f"{r['distance_coded_start']:.2f} -> {r['distance_coded']:.2f} | {r['distance_coded_paper']:.2f} | "
                      f"{sf['G1']:.2f}, {sf['G2']:.2f}, {sf['desirability']:.3f} | "
-                     f"{rf['G1']:.2f}, {rf['G2']:.2f}, {rf['desirability']:.3f} | {r['iterates']} | {fre} | "
-                     f"{c['wall_s']:.0f} |")
+                     f"{rf['G1']:.2f}, {rf['G2']:.2f}, {rf['desirability']:.3f} | {hard} | {r['iterates']} | "
+                     f"{c.get('stop', 'n/a')} | {fre} | {c['wall_s']:.0f} |")
+    h = summary.get("hard_at_reference")
+    if h is not None:
+        lines += ["", f"Full runs at the RSM optimum: G1 {h['G1_mean']:.2f} %, G2 {h['G2_mean']:.2f} %, "
+                      f"D {h['desirability']:.3f} ({h['n']} plan(s))."]
     return "\n".join(lines) + "\n"
 
 

@@ -325,11 +325,17 @@ def rsm_section(records, model: dict | None, scale: float | None) -> dict | None
             if design_of(r) == t["design"] and r.get("G1_product") is not None:
                 g2 = _g2_rescored(r, scale)
                 if g2 is not None:
+                    perf = r.get("performance") or {}
                     runs.append({"design": t["design"], "coded": t["coded"], "plan": r["design"]["plan"],
-                                 "G1": float(r["G1_product"]), "G2": g2})
+                                 "G1": float(r["G1_product"]), "G2": g2, "wall_s": perf.get("wall_s"),
+                                 "steps": perf.get("steps")})
     settings = {r["design"] for r in runs}
+    walls = [r["wall_s"] for r in runs]
     out = {"runs": len(runs), "settings_run": len(settings), "settings": len(points),
-           "centre_runs": sum(r["coded"] == (0.0, 0.0, 0.0) for r in runs)}
+           "centre_runs": sum(r["coded"] == (0.0, 0.0, 0.0) for r in runs),
+           # the campaign's cost: every run a full 1 s production run (float32, two runs at a time)
+           "cost": {"runs": len(runs), "steps": int(sum(r["steps"] or 0 for r in runs)),
+                    "wall_s": None if any(w is None for w in walls) else float(sum(walls))}}
     if len(settings) < len(points) or len(runs) <= 10:
         return dict(out, fitted=False)
     rng = list(RANGES.values())
@@ -903,7 +909,7 @@ def write(run_dir, out_dir) -> Path:
     if rs and rs["fitted"]:
         doc = {"optimum": {f: rs["optimum"][f] for f in "ABC"},
                "source": "jaxdem.device.report.rsm_section on the records under " + str(run_dir),
-               **{k: rs[k] for k in ("runs", "centre_runs", "scale_N", "models", "paper_optimum")},
+               **{k: rs[k] for k in ("runs", "centre_runs", "scale_N", "models", "paper_optimum", "cost")},
                "predicted": {k: rs["optimum"][k] for k in ("G1", "G2", "desirability")}}
         (Path(out_dir) / "rsm_optimum.json").write_text(json.dumps(doc, indent=1, allow_nan=False))
     return path

@@ -927,17 +927,21 @@ ANCHOR_PATH = Path(__file__).resolve().parents[2] / "experiments" / "results" / 
 REPORT_DATA_PATH = Path(__file__).resolve().parents[2] / "experiments" / "results" / "device" / "report_data.json"
 
 
-def hard_outcomes(design, path: str | Path | None = None) -> dict:
+def hard_outcomes(design, path: str | Path | None = None, atol: float = 1e-6) -> dict:
     """The hard G1 (product basis) and G2 (rescored at the calibrated F0) of jaxdem's full 1 s
-    runs at ``design`` (A, B, C) from the committed report (``rsm.table``): per plan, mean and sd
-    (ddof 1; None with one plan). ConfigError naming ``design`` when there is no run there."""
+    runs at ``design`` (A, B, C; each within ``atol`` in natural units) from the committed report:
+    its RSM table (Table 8's settings) and its checks (runs elsewhere, those with both outcomes):
+    per plan, mean and sd (ddof 1; None with one plan). ConfigError naming ``design`` when there
+    is no run there."""
     p = REPORT_DATA_PATH if path is None else Path(path)
     try:
-        table = json.loads(p.read_text())["rsm"]["table"]
+        rsm = json.loads(p.read_text())["rsm"]
+        table = rsm["table"] + [r for r in rsm.get("checks", []) if r.get("G1") is not None
+                                and r.get("G2") is not None]
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise ConfigError(f"hard outcomes: cannot read rsm.table from {p}: {exc}") from None
     want = [float(v) for v in design]
-    rows = [r for r in table if np.allclose(r["design"], want, rtol=0, atol=1e-6)]
+    rows = [r for r in table if np.allclose(r["design"], want, rtol=0, atol=atol)]
     if not rows:
         raise ConfigError(f"design: no full run at {want} in {p}")
     out = {"design": want, "plans": [int(r["plan"]) for r in rows], "n": len(rows)}
