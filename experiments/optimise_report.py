@@ -27,9 +27,10 @@ def main(argv=None) -> int:
     from jaxdem.errors import ConfigError
 
     def hard_at(d):
-        """Full runs at a design, matched to 0.01 in natural units (the campaign's rounding)."""
+        """Full runs at a design, matched within 0.05 in natural units (the confirmation runs are
+        named with A to 0.1 r/min, B and C to 0.01)."""
         try:
-            return hard_outcomes([d[f] for f in "ABC"], atol=0.01)
+            return hard_outcomes([d[f] for f in "ABC"], atol=0.05)
         except ConfigError:
             return None
 
