@@ -27,7 +27,8 @@ from .desirability import Goal, desirability, overall
 from .doe import natural_to_coded
 from .rsm import term_matrix
 
-__all__ = ["RSMSurface", "load_surface", "compare_run", "compare_runs", "hard_desirability", "markdown", "figure"]
+__all__ = ["RSMSurface", "load_surface", "compare_run", "compare_runs", "hard_desirability", "difference", "markdown",
+           "figure"]
 
 FACTORS = ("A", "B", "C")
 RANGES = {"A": (70.0, 150.0), "B": (1.0, 5.0), "C": (0.0, 10.0)}   # design.optimise.RANGES
@@ -107,7 +108,21 @@ def hard_desirability(hard: Mapping | None, surface: RSMSurface) -> dict | None:
     if hard is None:
         return None
     d = overall([desirability(np.atleast_1d(hard[f"{r}_mean"]), g) for r, g in surface.goals.items()])
-    return {**hard, "desirability": float(d[0])}
+    per = overall([desirability(np.asarray(hard[r], float), g) for r, g in surface.goals.items()])
+    return {**hard, "desirability": float(d[0]), "desirability_per_plan": [float(v) for v in per]}
+
+
+def difference(a: Mapping, b: Mapping, q: str) -> dict | None:
+    """Mean of ``a`` minus mean of ``b`` over their plans for q in G1, G2, desirability_per_plan,
+    with the Welch standard error; None unless both have >= 3 plans (the project's rule for a
+    resolved difference); ``resolved`` when |difference| > 2 se."""
+    va = np.asarray(a[q], float)
+    vb = np.asarray(b[q], float)
+    if len(va) < 3 or len(vb) < 3:
+        return None
+    diff = float(va.mean() - vb.mean())
+    se = float(np.sqrt(va.var(ddof=1) / len(va) + vb.var(ddof=1) / len(vb)))
+    return {"difference": diff, "se": se, "resolved": bool(abs(diff) > 2 * se), "plans": [len(va), len(vb)]}
 
 
 def compare_runs(runs: Mapping[str, Mapping], surface: RSMSurface, hard_at=None) -> dict:
@@ -119,8 +134,12 @@ def compare_runs(runs: Mapping[str, Mapping], surface: RSMSurface, hard_at=None)
            "runs": {k: compare_run(r, surface, k) for k, r in sorted(runs.items())}}
     if hard_at is not None:
         out["hard_at_reference"] = hard_desirability(hard_at(surface.optimum), surface)
+        ref = out["hard_at_reference"]
         for r in out["runs"].values():
-            r["hard_at_final"] = hard_desirability(hard_at(r["final"]), surface)
+            r["hard_at_final"] = h = hard_desirability(hard_at(r["final"]), surface)
+            if h is not None and ref is not None:
+                r["final_minus_reference"] = {q: difference(h, ref, k) for q, k in
+                                              (("G1", "G1"), ("G2", "G2"), ("D", "desirability_per_plan"))}
     return out
 
 
@@ -146,6 +165,14 @@ def markdown(summary: dict) -> str:
                      f"{sf['G1']:.2f}, {sf['G2']:.2f}, {sf['desirability']:.3f} | "
                      f"{rf['G1']:.2f}, {rf['G2']:.2f}, {rf['desirability']:.3f} | {hard} | {r['iterates']} | "
                      f"{c.get('stop', 'n/a')} | {fre} | {c['wall_s']:.0f} |")
+    for k, r in summary["runs"].items():
+        fm = r.get("final_minus_reference") or {}
+        if all(fm.get(q) for q in ("G1", "G2", "D")):
+            lines.append("")
+            lines.append(f"{k}, full runs at its final design minus at the RSM optimum (plans {fm['G1']['plans']}): " +
+                         "; ".join(f"{q} {fm[q]['difference']:+.3f} +- {fm[q]['se']:.3f} "
+                                   f"({'resolved' if fm[q]['resolved'] else 'not resolved'} at 2 se)"
+                                   for q in ("G1", "G2", "D")) + ".")
     h = summary.get("hard_at_reference")
     if h is not None:
         lines += ["", f"Full runs at the RSM optimum: G1 {h['G1_mean']:.2f} %, G2 {h['G2_mean']:.2f} %, "

@@ -56,3 +56,12 @@ def test_load_surface_errors_name_the_reference(tmp_path):
     p.write_text('{"optimum": {"A": 100, "B": 3, "C": 5}}')
     with pytest.raises(ConfigError, match="reference: cannot read the RSM"):
         C.load_surface(p)
+
+
+def test_difference_is_welch_and_needs_three_plans():
+    a = {"G1": [1.0, 2.0, 3.0]}
+    b = {"G1": [4.0, 6.0, 8.0]}
+    d = C.difference(a, b, "G1")
+    assert d["difference"] == pytest.approx(-4.0)
+    assert d["se"] == pytest.approx(np.sqrt(1.0 / 3 + 4.0 / 3), rel=1e-12) and d["resolved"]
+    assert C.difference({"G1": [1.0, 2.0]}, b, "G1") is None
