@@ -30,8 +30,11 @@ from .rsm import term_matrix
 __all__ = ["RSMSurface", "load_surface", "compare_run", "compare_runs", "hard_desirability", "difference", "markdown",
            "figure"]
 
-FACTORS = ("A", "B", "C")
-RANGES = {"A": (70.0, 150.0), "B": (1.0, 5.0), "C": (0.0, 10.0)}   # design.optimise.RANGES
+from . import optimise
+from .optimise import FACTORS, RANGES, reference_goals
+
+#: The paper's optimum and prototype point (A r/min, B mm, C deg).
+PAPER_POINT = {"A": 117.53, "B": 5.0, "C": 10.0}
 
 
 class RSMSurface:
@@ -62,8 +65,7 @@ class RSMSurface:
 def load_surface(path: str | Path | None = None) -> RSMSurface:
     """The reference RSM from ``rsm_optimum.json`` (default ``design.optimise.REFERENCE_PATH``);
     ConfigError naming ``reference`` when it lacks the coefficients or goals."""
-    from .optimise import REFERENCE_PATH, reference_goals
-    p = Path(REFERENCE_PATH if path is None else path)
+    p = Path(optimise.REFERENCE_PATH if path is None else path)
     try:
         data = json.loads(p.read_text())
         coefs = {r: data["models"][r]["coefficients"] for r in ("G1", "G2")}
@@ -87,7 +89,7 @@ def compare_run(run: Mapping, surface: RSMSurface, label: str = "") -> dict:
     start, final = traj[0], run["final"]
     ref = surface.optimum
     x_s, x_f, x_r = _coded(start), _coded(final), _coded(ref)
-    x_p = _coded({"A": 117.53, "B": 5.0, "C": 10.0})
+    x_p = _coded(PAPER_POINT)
     pts = np.stack([x_s, x_f, x_r])
     y, D = surface.predict(pts), surface.desirability(pts)
     at = lambda i: {"G1": float(y["G1"][i]), "G2": float(y["G2"][i]), "desirability": float(D[i])}
@@ -199,7 +201,7 @@ def figure(summary: dict, surface: RSMSurface, path: str | Path, grid: int = 81)
             ax.plot(t[:, 0], t[:, j], "-o", ms=3, color=f"C{(i + 1) % 10}", label=k)
             ax.plot(t[-1, 0], t[-1, j], "s", ms=7, color=f"C{(i + 1) % 10}", mec="k")
         ax.plot(ref[0], ref[j], "*", ms=14, color="w", mec="k", label="RSM optimum")
-        p = _coded({"A": 117.53, "B": 5.0, "C": 10.0})
+        p = _coded(PAPER_POINT)
         ax.plot(p[0], p[j], "P", ms=10, color="r", mec="k", label="paper 117.53/5/10")
         ax.set_xlabel("A (coded)")
         ax.set_ylabel(f"{name} (coded)")

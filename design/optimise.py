@@ -963,7 +963,7 @@ def run_args(args: argparse.Namespace) -> dict:
         step0 = {} if args.learning_rate is None else {"step0": args.learning_rate}
         res = spsa(obj, x0, equal_budget(obj, iters), config=SPSAConfig(**step0), key=key)
     wall = time.perf_counter() - t0
-    setup = int(getattr(obj, "setup_steps", 0) or 0)
+    setup = int(obj.setup_steps)
     steps = int(res.cost["forward_steps"]) + setup
     # the work of a gradient window is grad_cost windows' worth of steps: (grad_cost - 1) more
     work = steps + (float(obj.grad_cost) - 1.0) * int(res.cost["gradient_steps"])

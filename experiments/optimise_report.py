@@ -35,7 +35,6 @@ def main(argv=None) -> int:
             return None
 
     summary = compare.compare_runs(runs, surface, hard_at)
-    (d / "summary.json").write_text(json.dumps(summary, indent=1, allow_nan=False))
     fig = compare.figure(summary, surface, d / "trajectories.png")
     from design.optimise import REFERENCE_PATH
     ref_path = Path(args.reference) if args.reference else REFERENCE_PATH

@@ -402,7 +402,8 @@ def _rec(design, sur, se, hard, n=1):
     return {"design": list(design), "scales": [1.0, 1.0],
             "surrogate": {"responses": {"G1": sur[0], "G2": sur[1]}, "responses_se": {"G1": se, "G2": se}},
             "hard": {"G1_mean": float(np.mean(h[0])), "G2_mean": float(np.mean(h[1])), "n": len(h[0]),
-                     "plans": list(range(len(h[0]))), "G1": h[0], "G2": h[1]}}
+                     "plans": list(range(len(h[0]))), "G1": h[0], "G2": h[1],
+                     **{f"G{i + 1}_sd": (float(np.std(h[i], ddof=1)) if len(h[i]) > 1 else None) for i in (0, 1)}}}
 
 
 def test_tracking_effects_and_verdicts():

@@ -177,7 +177,7 @@ from .separator import (SLICE, Separator, SeparatorConfig, device_params_of, dev
 
 __all__ = ["Protocol", "WindowConfig", "Snapshots", "DeviceWindow", "design_from_coded", "survival",
            "surrogate_responses", "window_rates", "free_factor", "screen_band", "sliding_speed", "seed_hazard",
-           "collect_snapshots", "common_neighbours", "scale_rates", "solve_scales", "hard_outcomes", "load_scales", "tracking", "design_coded",
+           "collect_snapshots", "common_neighbours", "scale_rates", "solve_scales", "hard_outcomes", "load_scales", "tracking",
            "ANCHOR_PATH", "bottom_case", "make_window", "make_objective", "device_window",
            "gradient_statistics", "horizon_study", "mean_responses", "delta_pseudo_values", "DEFAULT_MODE", "DEFAULT_BAND_WIDTH",
            "DEFAULT_BOND_SMOOTH", "RESPONSES"]
@@ -510,27 +510,22 @@ def scale_rates(rates: dict, scales) -> dict:
 
 
 def _solve_log_scale(fn, target: float, what: str, lo: float = -12.0, hi: float = 12.0) -> float:
-    """c = exp(u) with fn(c) = target, fn monotone in c, by bisection on u in [lo, hi] (60
-    halvings: |du| < 2e-17 e^24)."""
-    f_lo, f_hi = fn(math.exp(lo)) - target, fn(math.exp(hi)) - target
+    """c = exp(u) with fn(c) = target, fn monotone in c: Brent's method on u in [lo, hi]
+    (``scipy.optimize.brentq``); ConfigError when the target is outside fn's range there."""
+    from scipy.optimize import brentq
+    f = lambda u: fn(math.exp(u)) - target
+    f_lo, f_hi = f(lo), f(hi)
     if not (np.isfinite(f_lo) and np.isfinite(f_hi)) or f_lo * f_hi > 0:
         raise ConfigError(f"anchor: no scale in [e^{lo:g}, e^{hi:g}] brings the surrogate {what} to {target:g} "
-                          f"(it spans {fn(math.exp(lo)):.4g} to {fn(math.exp(hi)):.4g})")
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        f_mid = fn(math.exp(mid)) - target
-        if f_mid * f_lo > 0:
-            lo, f_lo = mid, f_mid
-        else:
-            hi = mid
-    return math.exp(0.5 * (lo + hi))
+                          f"(it spans {f_lo + target:.4g} to {f_hi + target:.4g})")
+    return math.exp(brentq(f, lo, hi, xtol=1e-14, rtol=1e-14))
 
 
 def solve_scales(rates: dict, protocol: Protocol, targets) -> tuple[float, float]:
     """(c_k, c_h) with model(c_k kbar, c_h h) = targets (G1 %, G2 %), from the K-sample window
     rates (k (K,), hazard_rate (K, B), seed_weight (K, B)) at the anchoring design: the surrogate
     anchored to the hard outcomes there (module docstring, "Anchor"). G1 falls and G2 rises
-    monotonically with its scale, so each is a bisection. ConfigError when a target is out of
+    monotonically with its scale, so each is a 1-D root. ConfigError when a target is out of
     reach (e.g. no seed hazard at all in the windows: G2 is 0 at every scale)."""
     k = float(np.mean(np.asarray(rates["k"])))
     h = np.asarray(rates["hazard_rate"], float).mean(0)
@@ -980,20 +975,22 @@ def tracking(results, centre=(110.0, 3.0, 5.0)) -> dict:
     with se from the centre plans' sd (the per-run scatter, as the device report does). A pair of
     effects is compared only where both exceed 2 se: "same sign" or "opposite"; else
     "unresolved" (naming which side)."""
+    from design.doe import natural_to_coded
+    from design.optimise import RANGES
     from .report import EFFECTS, _effect
     pts = []
     for r in results:
         if r.get("hard") is None:
             continue
         sur = r["surrogate"]
-        pts.append({"design": r["design"], "coded": list(np.asarray(design_coded(r["design"]))),
+        pts.append({"design": r["design"], "coded": natural_to_coded(r["design"], list(RANGES.values())).tolist(),
                     "surrogate_G1": sur["responses"]["G1"], "surrogate_G2": sur["responses"]["G2"],
                     "surrogate_G1_se": sur["responses_se"]["G1"], "surrogate_G2_se": sur["responses_se"]["G2"],
                     "hard_G1": r["hard"]["G1_mean"], "hard_G2": r["hard"]["G2_mean"], "n": r["hard"]["n"],
+                    "hard_G1_sd": r["hard"]["G1_sd"], "hard_G2_sd": r["hard"]["G2_sd"],
                     "plans": r["hard"]["plans"], "scales": r["scales"]})
     c = next((p for p in pts if np.allclose(p["design"], centre)), None)
-    sd = ({q: (None if c is None or c["n"] < 2 else float(np.std(
-        next(r for r in results if np.allclose(r["design"], centre))["hard"][q], ddof=1))) for q in ("G1", "G2")})
+    sd = {q: None if c is None else c[f"hard_{q}_sd"] for q in ("G1", "G2")}
     edge = [p for p in pts if c is None or p is not c]
     effects = {}
     for q in ("G1", "G2"):
@@ -1017,12 +1014,6 @@ def tracking(results, centre=(110.0, 3.0, 5.0)) -> dict:
             effects[f"{q}_{name}"] = {"surrogate": float(e_s), "surrogate_se": se_s, "hard": float(e_h),
                                       "hard_se": se_h, "pairs": [len(hi), len(lo)], "verdict": verdict}
     return {"points": pts, "hard_sd_centre": sd, "effects": effects}
-
-
-def design_coded(design) -> np.ndarray:
-    """Coded (3,) of natural (A, B, C) on the design box."""
-    d = np.asarray(design, float)
-    return (d - 0.5 * (_CODED_LO + _CODED_HI)) / (0.5 * (_CODED_HI - _CODED_LO))
 
 
 # ---------------------------------------------------------------- cases and the CLI's objective
