@@ -2,7 +2,9 @@
 
     python -m experiments.window_report [--dir experiments/results/window]
 
-Reads ``anchor.json`` and every ``production_*.json`` (``experiments.window_production``) in
+Reads ``anchor.json``, every ``production_*.json`` (``experiments.window_production``) and the
+centre's extra warm-ups ``signs_A110_B3_C5_seed*.json`` (the same command with ``--seed S
+--horizons 50 --fd-step 0 --out ...``, pooled into the AD side of the sign agreement) in
 ``--dir`` and writes ``production_report.md`` (every number generated from those files, via
 ``jaxdem.device.window.tracking``) and ``production_summary.json``.
 """
@@ -27,7 +29,7 @@ def main(argv=None) -> int:
     ap.add_argument("--dir", default="experiments/results/window")
     args = ap.parse_args(argv)
     import numpy as np
-    from jaxdem.device.window import tracking
+    from jaxdem.device.window import sign_agreement, tracking
     d = Path(args.dir)
     recs = [json.loads(p.read_text()) for p in sorted(d.glob("production_A*.json"))]
     anchor = json.loads((d / "anchor.json").read_text())
@@ -55,6 +57,7 @@ def main(argv=None) -> int:
         L.append(f"| {k} | {_f(e['surrogate'])} ({_f(e['surrogate_se'])}) | {_f(e['hard'])} ({_f(e['hard_se'])}) | "
                  f"{e['verdict']} |")
     centre = next((r for r in recs if r["design"] == [110.0, 3.0, 5.0]), None)
+    sa = None
     if centre is not None:
         s = centre["surrogate"]
         L += ["", "## Gradient at the centre", "",
@@ -78,6 +81,26 @@ def main(argv=None) -> int:
                     tail = (", ".join(f"{v:.3g}" for v in ad) + " | " + ", ".join(f"{v:.3g}" for v in fd) + " | "
                             + ", ".join(f"{v:.3g}" for v in gc["rel_err"]) + f" | {norm:.3g}")
                 L.append(f"| {r['horizon']} | " + " | ".join(cells) + " | " + tail + " |")
+        extra = [json.loads(p.read_text()) for p in sorted(d.glob("signs_A110_B3_C5_seed*.json"))]
+        extra = [r for r in extra if any(int(h["horizon"]) == centre["horizon"] for h in r.get("horizons") or [])]
+        sa = sign_agreement([centre] + extra)
+        L += ["", "## Sign agreement with full-run finite differences (issue 12, section 3)", "",
+              f"AD: the per-snapshot forward-mode gradient of the anchored G1, G2 at H = {sa['horizon']}, "
+              f"{sa['snapshots']} snapshots from {sa['records']} warm-up(s) (mixture plans {sa['seeds']}), se from the "
+              f"{'spread of the warm-ups means' if sa['ad_se_basis'] == 'warm-ups' else 'spread of the snapshots'}; FD: central differences of the hard outcomes over full 1 s runs at the centre "
+              f"+- {sa['steps'][0]:g} r/min, +- {sa['steps'][1]:g} mm, +- {sa['steps'][2]:g} deg (one factor at a time), "
+              "Welch se of the plan means (paired se over the common plans in brackets). Both per coded unit; "
+              "a sign is compared only where both exceed 2 se.", "",
+              "| factor | runs (+, -) | outcome | AD (se) | full-run FD (se; paired se) | verdict |",
+              "|---|---|---|---|---|---|"]
+        for f, fac in sa["factors"].items():
+            for q in ("G1", "G2"):
+                e = fac[q]
+                runs = "none" if fac["runs"] is None else f"{fac['runs'][0]}, {fac['runs'][1]}"
+                L.append(f"| {f} | {runs} | {q} | {_g(e['ad'])} ({_g(e['ad_se'])}) | {_g(e['fd'])} "
+                         f"({_g(e['fd_se'])}; {_g(e['fd_se_paired'])}) | {e['verdict']} |")
+        verdicts = [fac[q]["verdict"] for fac in sa["factors"].values() for q in ("G1", "G2")]
+        L += ["", "Verdicts: " + ", ".join(f"{v} {verdicts.count(v)}" for v in sorted(set(verdicts))) + "."]
         if centre.get("cost"):
             c = centre["cost"]
             mem = c.get("memory", {})
@@ -91,7 +114,7 @@ def main(argv=None) -> int:
                   f"{centre['peak_rss_mb']:.0f} MB. Warm-up and snapshots {centre['wall_s']['build_and_snapshots']:.0f} s."]
     text = "\n".join(L) + "\n"
     (d / "production_report.md").write_text(text)
-    (d / "production_summary.json").write_text(json.dumps({"anchor": anchor, "tracking": tr}, indent=1, allow_nan=False))
+    (d / "production_summary.json").write_text(json.dumps({"anchor": anchor, "tracking": tr, "sign_agreement": sa}, indent=1, allow_nan=False))
     print(text)
     return 0
 

@@ -423,3 +423,56 @@ def test_tracking_effects_and_verdicts():
     assert e["G2_A"]["verdict"] == "unresolved (full runs)"     # hard +0.5 against se 1
     assert e["G1_C"]["verdict"].startswith("unresolved")
     assert len(t["points"]) == 5 and t["hard_sd_centre"]["G1"] == pytest.approx(1.0)
+
+
+def test_sign_agreement_fd_scaling_se_and_verdicts():
+    """Central FD of constructed full runs at the centre +- (10 r/min, 0.5 mm, 2 deg): per coded
+    unit fd = (mean+ - mean-) / (2 step) * half range (A: 40/20 = 2, B: 2/1 = 2, C: 5/4 = 1.25),
+    Welch se of the plan means, paired se over the common plans, and the verdict against the AD
+    mean +- sd/sqrt(S) of the record's horizon row; missing runs are named, not guessed."""
+    runs = {(100.0, 3.0, 5.0): ([1.0, 2.0, 3.0], [5.0, 5.0, 5.0]), (120.0, 3.0, 5.0): ([4.0, 5.0, 6.0], [5.1, 4.9, 5.3]),
+            (110.0, 2.5, 5.0): ([2.0, 2.0, 2.0], [1.0, 2.0, 3.0]), (110.0, 3.5, 5.0): ([2.0, 2.5, 2.0], [1.5, 2.5, 3.5])}
+
+    def hard_at(d):
+        if tuple(d) not in runs:
+            raise ConfigError(f"design: no full run at {d}")
+        g1, g2 = runs[tuple(d)]
+        return {"plans": [0, 1, 2], "n": 3, "G1": g1, "G2": g2}
+
+    mean = np.array([[0, 0, 0], [0, 0, 0], [0.5, 1.0, 0.2], [-3.0, 0.1, 0.0]])    # rows k, hbar, G1, G2; cols A, B, C
+    half = np.array([[0, 0, 0], [0, 0, 0], [0.1, 0.1, 0.1], [0.3, 1.0, 0.1]])
+    jac = np.stack([mean + sg * half for sg in (1, -1, 1, -1)])         # 4 snapshots, sd = half * sqrt(4/3)
+
+    def record(j, seed=0):
+        return {"design": [110.0, 3.0, 5.0], "horizon": 50, "seed": seed,
+                "horizons": [{"horizon": 50, "snapshots": len(j), "quantities": ["k", "hbar", "G1", "G2"],
+                              "jacobians": j.tolist()}]}
+    rec = record(jac)
+    s = W.sign_agreement(rec, hard_at=hard_at)
+    a = s["factors"]["A"]
+    assert a["G1"]["fd"] == pytest.approx(3.0 * 2.0)                  # (5 - 2) / 20 * 40
+    assert a["G1"]["fd_se"] == pytest.approx(np.sqrt(1 / 3 + 1 / 3) * 2.0)
+    assert a["G1"]["fd_se_paired"] == pytest.approx(0.0, abs=1e-12)    # every plan shifted by 3
+    assert a["G1"]["ad"] == pytest.approx(0.5) and s["ad_se_basis"] == "snapshots"
+    assert a["G1"]["ad_se"] == pytest.approx(0.1 * np.sqrt(4 / 3) / 2)
+    assert a["G1"]["verdict"] == "same sign"
+    assert a["G2"]["fd"] == pytest.approx(0.1 * 2.0)
+    assert a["G2"]["verdict"] == "unresolved (full runs)"             # AD -3 +- 0.15 resolved, FD not
+    b = s["factors"]["B"]
+    assert b["G1"]["fd"] == pytest.approx((13 / 6 - 2.0) * 2.0)
+    assert b["G2"]["verdict"] == "unresolved (AD and full runs)"
+    c = s["factors"]["C"]
+    assert c["runs"] is None and c["G1"]["fd"] is None and c["G1"]["verdict"].startswith("not run")
+    # an opposite sign is reported as such
+    runs[(120.0, 3.0, 5.0)] = ([-4.0, -5.0, -6.0], [5.1, 4.9, 5.3])
+    assert W.sign_agreement(rec, hard_at=hard_at)["factors"]["A"]["G1"]["verdict"] == "opposite"
+    with pytest.raises(ConfigError, match="record"):
+        W.sign_agreement({**rec, "horizon": 25}, hard_at=hard_at)
+    with pytest.raises(ConfigError, match="records"):
+        W.sign_agreement([rec, {**rec, "design": [100.0, 3.0, 5.0]}], hard_at=hard_at)
+    # three warm-ups: the AD se comes from the spread of their means, not of the snapshots
+    recs = [record(jac + off, seed) for seed, off in enumerate((-0.3, 0.0, 0.3))]
+    s3 = W.sign_agreement(recs, hard_at=hard_at)
+    assert s3["ad_se_basis"] == "warm-ups" and s3["records"] == 3 and s3["snapshots"] == 12
+    assert s3["factors"]["A"]["G1"]["ad"] == pytest.approx(0.5)
+    assert s3["factors"]["A"]["G1"]["ad_se"] == pytest.approx(0.3 / np.sqrt(3))

@@ -156,6 +156,7 @@ import json
 import math
 import time
 from pathlib import Path
+from typing import Mapping
 
 import jax
 import jax.numpy as jnp
@@ -1007,13 +1008,96 @@ def tracking(results, centre=(110.0, 3.0, 5.0)) -> dict:
                 + sum(p[f"surrogate_{q}_se"] ** 2 for p in lo) / len(lo) ** 2)))
             e_h, f_h = hard
             se_h = None if sd[q] is None else sd[q] * f_h
-            res_s = se_s is not None and abs(e_s) > 2 * se_s
-            res_h = se_h is not None and abs(e_h) > 2 * se_h
-            verdict = ("same sign" if np.sign(e_s) == np.sign(e_h) else "opposite") if (res_s and res_h) else \
-                "unresolved (" + " and ".join(w for w, ok in (("surrogate", res_s), ("full runs", res_h)) if not ok) + ")"
             effects[f"{q}_{name}"] = {"surrogate": float(e_s), "surrogate_se": se_s, "hard": float(e_h),
-                                      "hard_se": se_h, "pairs": [len(hi), len(lo)], "verdict": verdict}
+                                      "hard_se": se_h, "pairs": [len(hi), len(lo)],
+                                      "verdict": sign_verdict(e_s, se_s, e_h, se_h)}
     return {"points": pts, "hard_sd_centre": sd, "effects": effects}
+
+
+def sign_verdict(a, se_a, b, se_b, names=("surrogate", "full runs")) -> str:
+    """Compare the signs of two estimates only where both exceed twice their se: "same sign" or
+    "opposite"; else "unresolved (...)" naming the side(s) inside their scatter (a missing se
+    counts as unresolved)."""
+    res = [se is not None and abs(v) > 2 * se for v, se in ((a, se_a), (b, se_b))]
+    if all(res):
+        return "same sign" if np.sign(a) == np.sign(b) else "opposite"
+    return "unresolved (" + " and ".join(w for w, ok in zip(names, res) if not ok) + ")"
+
+
+#: Issue 12 section 3: the full-run central-difference steps (r/min, mm, deg).
+SIGN_STEPS = (10.0, 0.5, 2.0)
+
+
+def sign_agreement(records, hard_at=hard_outcomes, steps=SIGN_STEPS) -> dict:
+    """Issue 12 section 3: the window gradient's sign against central finite differences of the
+    hard G1, G2 over full 1 s runs at the records' design +- ``steps`` (one factor at a time).
+
+    ``records``: one ``experiments.window_production`` record or several at the same design and
+    horizon, each from its own warm-up (mixture plan). The AD gradient is the per-snapshot
+    forward-mode Jacobian of the anchored G1, G2 at the optimiser's horizon (``record["horizon"]``,
+    the row's ``jacobians``), per coded unit: with >= 3 records the mean of the records' snapshot
+    means, se from their sd / sqrt(records) (snapshots of one warm-up lie within one blade
+    interval and are not independent); with fewer, the mean over all snapshots, se = sd /
+    sqrt(snapshots). ``hard_at(design)`` gives the full runs (``hard_outcomes``; ConfigError where
+    none). Full-run FD per coded unit, fd = (mean(+) - mean(-)) / (2 step) * half_range, with the
+    Welch se of the two plan means (the verdict's; each side >= 3 plans, else None: unresolved)
+    and the paired se over the plans run at both designs (common random numbers: same mixture
+    plan; reported, not used for the verdict). Verdicts by :func:`sign_verdict`, names ("AD",
+    "full runs")."""
+    from design.optimise import RANGES
+    records = [records] if isinstance(records, Mapping) else list(records)
+    x0 = np.asarray(records[0]["design"], float)
+    H = int(records[0]["horizon"])
+    if any(not np.allclose(r["design"], x0) or int(r["horizon"]) != H for r in records):
+        raise ConfigError(f"records: need one design and horizon, got {[(r['design'], r['horizon']) for r in records]}")
+    jac, names = [], None
+    for r in records:
+        row = next((h for h in r.get("horizons") or [] if int(h["horizon"]) == H), None)
+        if row is None or not row.get("jacobians"):
+            raise ConfigError(f"record: no horizon study with jacobians at H = {H} for {x0.tolist()} (seed {r.get('seed')})")
+        jac.append(np.asarray(row["jacobians"], float))                 # (S, quantities, 3)
+        names = list(row["quantities"])
+    S = sum(len(j) for j in jac)
+    if len(jac) >= 3:
+        means = np.stack([j.mean(0) for j in jac])
+        ad_all, ad_se_all, se_basis = means.mean(0), means.std(0, ddof=1) / math.sqrt(len(jac)), "warm-ups"
+    else:
+        allj = np.concatenate(jac)
+        ad_all = allj.mean(0)
+        ad_se_all = allj.std(0, ddof=1) / math.sqrt(S) if S > 1 else np.full(ad_all.shape, np.nan)
+        se_basis = "snapshots"
+    out = {"design": x0.tolist(), "horizon": H, "records": len(jac), "snapshots": S, "ad_se_basis": se_basis,
+           "seeds": [r.get("seed") for r in records], "steps": [float(v) for v in steps], "factors": {}}
+    for i, (f, (lo, hi)) in enumerate(RANGES.items()):
+        half = (hi - lo) / 2
+        plus, minus = x0.copy(), x0.copy()
+        plus[i] += steps[i]
+        minus[i] -= steps[i]
+        try:
+            hp, hm = hard_at(plus.tolist()), hard_at(minus.tolist())
+        except ConfigError:
+            hp = hm = None
+        fac = {"plus": plus.tolist(), "minus": minus.tolist(), "runs": None if hp is None else [hp["n"], hm["n"]]}
+        for q in ("G1", "G2"):
+            j = names.index(q)
+            ad = float(ad_all[j, i])
+            ad_se = _finite_or_none(ad_se_all[j, i])
+            cell = {"ad": ad, "ad_se": ad_se, "fd": None, "fd_se": None, "fd_se_paired": None,
+                    "verdict": "not run (full runs missing)"}
+            if hp is not None:
+                k = half / (2 * steps[i])
+                vp, vm = np.asarray(hp[q], float), np.asarray(hm[q], float)
+                cell["fd"] = float((vp.mean() - vm.mean()) * k)
+                if len(vp) >= 3 and len(vm) >= 3:
+                    cell["fd_se"] = float(math.sqrt(vp.var(ddof=1) / len(vp) + vm.var(ddof=1) / len(vm)) * k)
+                common = sorted(set(hp["plans"]) & set(hm["plans"]))
+                if len(common) >= 3:
+                    d = np.array([vp[hp["plans"].index(p)] - vm[hm["plans"].index(p)] for p in common]) * k
+                    cell["fd_se_paired"] = float(d.std(ddof=1) / math.sqrt(len(d)))
+                cell["verdict"] = sign_verdict(ad, ad_se, cell["fd"], cell["fd_se"], ("AD", "full runs"))
+            fac[q] = cell
+        out["factors"][f] = fac
+    return out
 
 
 # ---------------------------------------------------------------- cases and the CLI's objective
