@@ -8,7 +8,8 @@ of the feed + 0.05 s, then K snapshots over one blade interval) at ``--design`` 
 strict JSON:
 - with ``--anchor``: the scales (c_k, c_h) that bring the surrogate to jaxdem's hard G1, G2 of
   the full runs at this design (``hard_outcomes``; ``DeviceWindow.anchor``), also written to
-  ``experiments/results/window/anchor.json``, which every later window reads by default;
+  ``experiments/results/window/anchor.json`` (or ``--anchor-file``), which every later window
+  reads by default;
 - the anchored surrogate G1, G2, objective and its gradient (per coded unit and per natural
   unit) at the design, next to the hard outcomes of the full runs there where they exist;
 - for each H in ``--horizons``: ``window.gradient_statistics`` (per-snapshot gradients, their
@@ -38,6 +39,9 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="mixture plan of the warm-up run")
     ap.add_argument("--fd-step", type=float, default=1e-4, help="central-difference step (coded; 0: no FD)")
     ap.add_argument("--costs", action="store_true", help="time the value and both gradient modes")
+    ap.add_argument("--anchor-file", default=None,
+                    help="where --anchor writes the scales and where the window reads them otherwise "
+                         "(default experiments/results/window/anchor.json, the optimiser's)")
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
@@ -55,8 +59,9 @@ def main(argv=None) -> int:
     out = Path(args.out or f"experiments/results/window/production_{tag}.json")
     key = jax.random.PRNGKey(args.seed)
     t0 = time.perf_counter()
-    win = W.device_window(design, plans=K, seed=args.seed, measure_cost=False,
-                          scales=(1.0, 1.0) if args.anchor else None)
+    anchor_path = W.ANCHOR_PATH if args.anchor_file is None else Path(args.anchor_file)
+    scales = (1.0, 1.0) if args.anchor else (None if args.anchor_file is None else W.load_scales(anchor_path)[0])
+    win = W.device_window(design, plans=K, seed=args.seed, measure_cost=False, scales=scales)
     res = {"design": design, "plans": K, "seed": args.seed, "horizon": int(win.config.horizon),
            "spheres": int(win.sep.state.particles.capacity), "dt_s": float(win.sep.system.dt),
            "snapshot_time_s": np.asarray(win.snapshots.machine_time).tolist(),
@@ -74,10 +79,11 @@ def main(argv=None) -> int:
         res["anchor"].update({"design": design, "hard": res["hard"], "seed": args.seed, "plans": K,
                               "snapshot_time_s": res["snapshot_time_s"], "horizon": res["horizon"],
                               "source": f"python -m experiments.window_production --design {args.design} --anchor"})
-        W.ANCHOR_PATH.parent.mkdir(parents=True, exist_ok=True)
-        W.ANCHOR_PATH.write_text(json.dumps(strict_json(res["anchor"]), indent=1, allow_nan=False))
+        anchor_path.parent.mkdir(parents=True, exist_ok=True)
+        anchor_path.write_text(json.dumps(strict_json(res["anchor"]), indent=1, allow_nan=False))
     res["scales"] = np.asarray(win.scales).tolist()
-    res["scales_source"] = "anchored here" if args.anchor else W.load_scales()[1]
+    res["scales_source"] = "anchored here" if args.anchor else W.load_scales(None if args.anchor_file is None
+                                                                             else anchor_path)[1]
     t1 = time.perf_counter()
     v, g, aux = win.value_and_grad(x, key)
     res["wall_s"]["value_and_grad"] = time.perf_counter() - t1

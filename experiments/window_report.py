@@ -27,9 +27,10 @@ def _g(v):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--dir", default="experiments/results/window")
+    ap.add_argument("--runs", default="experiments/results/device/runs", help="full-run records (late sieving rates)")
     args = ap.parse_args(argv)
     import numpy as np
-    from jaxdem.device.window import sign_agreement, tracking
+    from jaxdem.device.window import sieving_rate_check, sign_agreement, tracking
     d = Path(args.dir)
     recs = [json.loads(p.read_text()) for p in sorted(d.glob("production_A*.json"))]
     anchor = json.loads((d / "anchor.json").read_text())
@@ -56,6 +57,26 @@ def main(argv=None) -> int:
     for k, e in tr["effects"].items():
         L.append(f"| {k} | {_f(e['surrogate'])} ({_f(e['surrogate_se'])}) | {_f(e['hard'])} ({_f(e['hard_se'])}) | "
                  f"{e['verdict']} |")
+    from jaxdem.device import report as device_report
+    runs_all = device_report.load(args.runs)
+    model = device_report.provisional_model(runs_all)
+    sv = sieving_rate_check(recs, [] if model is None else device_report._at_model(runs_all, model))
+    L += ["", "### Why G1 does not track: the sieving rate itself", "",
+          "The window's k (anchored, one value per snapshot) against the full runs' own late sieving rate "
+          "k_late = ln(M(t0) / M(1 s)) / (1 s - t0), M the flesh fed and not yet sieved, t0 the first snapshot's time "
+          "(per plan), and the window's hard-sieve rate; last columns the anchored mean seed hazard per snapshot "
+          "(1/s) and its spread in decades.", "",
+          "| design A/B/C | t0 (s) | window k per snapshot | k_late per plan | hard G1 | window hard-sieve rate | "
+          "seed hazard per snapshot | decades |", "|---|---|---|---|---|---|---|---|"]
+    for r in sv["rows"]:
+        a, b, c = r["design"]
+        L.append(f"| {a:g}/{b:g}/{c:g} | {r['t0_s']:.3f} | " + ", ".join(f"{v:.2f}" for v in r["k_anchored"]) + " | "
+                 + (", ".join(f"{v:.2f}" for v in r["k_late"]) or "n/a") + f" | {_f(r['hard_G1'])} | "
+                 + ", ".join(f"{v:.2f}" for v in r["hard_rate_window"]) + " | "
+                 + ", ".join(f"{v:.3g}" for v in r["hbar_anchored"]) + f" | {_f(r['hbar_decades'], 1)} |")
+    L += ["", f"Spearman's rank correlation over the {sv['designs']} designs of the hard G1 with the full runs' k_late: "
+          f"{_f(sv['rho_late'])}; with the window's mean k: {_f(sv['rho_window'])} (tracking is rho near -1: G1 falls "
+          "as k rises)."]
     centre = next((r for r in recs if r["design"] == [110.0, 3.0, 5.0]), None)
     sa = None
     if centre is not None:
@@ -81,26 +102,28 @@ def main(argv=None) -> int:
                     tail = (", ".join(f"{v:.3g}" for v in ad) + " | " + ", ".join(f"{v:.3g}" for v in fd) + " | "
                             + ", ".join(f"{v:.3g}" for v in gc["rel_err"]) + f" | {norm:.3g}")
                 L.append(f"| {r['horizon']} | " + " | ".join(cells) + " | " + tail + " |")
-        extra = [json.loads(p.read_text()) for p in sorted(d.glob("signs_A110_B3_C5_seed*.json"))]
-        extra = [r for r in extra if any(int(h["horizon"]) == centre["horizon"] for h in r.get("horizons") or [])]
-        sa = sign_agreement([centre] + extra)
-        L += ["", "## Sign agreement with full-run finite differences (issue 12, section 3)", "",
-              f"AD: the per-snapshot forward-mode gradient of the anchored G1, G2 at H = {sa['horizon']}, "
-              f"{sa['snapshots']} snapshots from {sa['records']} warm-up(s) (mixture plans {sa['seeds']}), se from the "
-              f"{'spread of the warm-ups means' if sa['ad_se_basis'] == 'warm-ups' else 'spread of the snapshots'}; FD: central differences of the hard outcomes over full 1 s runs at the centre "
-              f"+- {sa['steps'][0]:g} r/min, +- {sa['steps'][1]:g} mm, +- {sa['steps'][2]:g} deg (one factor at a time), "
-              "Welch se of the plan means (paired se over the common plans in brackets). Both per coded unit; "
-              "a sign is compared only where both exceed 2 se.", "",
-              "| factor | runs (+, -) | outcome | AD (se) | full-run FD (se; paired se) | verdict |",
-              "|---|---|---|---|---|---|"]
-        for f, fac in sa["factors"].items():
-            for q in ("G1", "G2"):
-                e = fac[q]
-                runs = "none" if fac["runs"] is None else f"{fac['runs'][0]}, {fac['runs'][1]}"
-                L.append(f"| {f} | {runs} | {q} | {_g(e['ad'])} ({_g(e['ad_se'])}) | {_g(e['fd'])} "
-                         f"({_g(e['fd_se'])}; {_g(e['fd_se_paired'])}) | {e['verdict']} |")
-        verdicts = [fac[q]["verdict"] for fac in sa["factors"].values() for q in ("G1", "G2")]
-        L += ["", "Verdicts: " + ", ".join(f"{v} {verdicts.count(v)}" for v in sorted(set(verdicts))) + "."]
+        if centre.get("horizons"):
+            extra = [json.loads(p.read_text()) for p in sorted(d.glob("signs_A110_B3_C5_seed*.json"))]
+            extra = [r for r in extra if any(int(h["horizon"]) == centre["horizon"] for h in r.get("horizons") or [])]
+            sa = sign_agreement([centre] + extra)
+            L += ["", "## Sign agreement with full-run finite differences (issue 12, section 3)", "",
+                  f"AD: the per-snapshot forward-mode gradient of the anchored G1, G2 at H = {sa['horizon']}, "
+                  f"{sa['snapshots']} snapshots from {sa['records']} warm-up(s) (mixture plans {sa['seeds']}), se from the "
+                  f"{'spread of the warm-ups means' if sa['ad_se_basis'] == 'warm-ups' else 'spread of the snapshots'}; "
+                  "FD: central differences of the hard outcomes over full 1 s runs at the centre "
+                  f"+- {sa['steps'][0]:g} r/min, +- {sa['steps'][1]:g} mm, +- {sa['steps'][2]:g} deg (one factor at a time), "
+                  "Welch se of the plan means (paired se over the common plans in brackets). Both per coded unit; "
+                  "a sign is compared only where both exceed 2 se.", "",
+                  "| factor | runs (+, -) | outcome | AD (se) | full-run FD (se; paired se) | verdict |",
+                  "|---|---|---|---|---|---|"]
+            for f, fac in sa["factors"].items():
+                for q in ("G1", "G2"):
+                    e = fac[q]
+                    runs = "none" if fac["runs"] is None else f"{fac['runs'][0]}, {fac['runs'][1]}"
+                    L.append(f"| {f} | {runs} | {q} | {_g(e['ad'])} ({_g(e['ad_se'])}) | {_g(e['fd'])} "
+                             f"({_g(e['fd_se'])}; {_g(e['fd_se_paired'])}) | {e['verdict']} |")
+            verdicts = [fac[q]["verdict"] for fac in sa["factors"].values() for q in ("G1", "G2")]
+            L += ["", "Verdicts: " + ", ".join(f"{v} {verdicts.count(v)}" for v in sorted(set(verdicts))) + "."]
         if centre.get("cost"):
             c = centre["cost"]
             mem = c.get("memory", {})
@@ -114,7 +137,7 @@ def main(argv=None) -> int:
                   f"{centre['peak_rss_mb']:.0f} MB. Warm-up and snapshots {centre['wall_s']['build_and_snapshots']:.0f} s."]
     text = "\n".join(L) + "\n"
     (d / "production_report.md").write_text(text)
-    (d / "production_summary.json").write_text(json.dumps({"anchor": anchor, "tracking": tr, "sign_agreement": sa}, indent=1, allow_nan=False))
+    (d / "production_summary.json").write_text(json.dumps({"anchor": anchor, "tracking": tr, "sieving_rate": sv, "sign_agreement": sa}, indent=1, allow_nan=False))
     print(text)
     return 0
 

@@ -476,3 +476,39 @@ def test_sign_agreement_fd_scaling_se_and_verdicts():
     assert s3["ad_se_basis"] == "warm-ups" and s3["records"] == 3 and s3["snapshots"] == 12
     assert s3["factors"]["A"]["G1"]["ad"] == pytest.approx(0.5)
     assert s3["factors"]["A"]["G1"]["ad_se"] == pytest.approx(0.3 / np.sqrt(3))
+
+
+def _run(design, k, plan=0, seed=0.05, flesh=0.2):
+    """A constructed full run: feed linear to 0.3 s, then the unsieved flesh decays at rate k."""
+    t = np.linspace(0.0, 1.0, 201)
+    fed = np.minimum(t / 0.3, 1.0) * (seed + flesh)
+    left_end_feed = 0.04
+    juice = np.where(t <= 0.3, (flesh - left_end_feed) * t / 0.3, flesh - left_end_feed * np.exp(-k * (t - 0.3)))
+    return {"design": {"speed_rpm": design[0], "gap_mm": design[1], "angle_deg": design[2], "plan": plan},
+            "fed_kg": {"seed": seed, "flesh": flesh},
+            "series": {"time": t.tolist(), "fed_kg": fed.tolist(), "juice_flesh_kg": juice.tolist()}}
+
+
+def test_late_sieving_rate_recovers_an_exponential_and_refuses_the_feed_phase():
+    """k_late of a remainder decaying as exp(-k t) after the feed is k (1e-9); before the feed is
+    in, or with nothing left, it is None."""
+    r = _run((110, 3, 5), 6.5)
+    assert W.late_sieving_rate(r, 0.42) == pytest.approx(6.5, rel=1e-9)
+    assert W.late_sieving_rate(r, 0.2) is None                          # feed not in yet
+    r0 = _run((110, 3, 5), 6.5)
+    r0["series"]["juice_flesh_kg"][-1] = 0.2                            # all sieved by the end
+    assert W.late_sieving_rate(r0, 0.42) is None
+
+
+def test_sieving_rate_check_ranks_hard_g1_against_both_rates():
+    """Three designs whose hard G1 falls as the full runs' k_late rises (rho_late = -1) while the
+    window's k rises with G1 (rho_window = +1): the check reports both."""
+    designs = [(70.0, 3.0, 0.0), (110.0, 3.0, 5.0), (150.0, 3.0, 0.0)]
+    k_late, g1, k_win = (10.0, 6.0, 3.0), (0.5, 4.0, 15.0), (1.0, 2.0, 3.0)
+    recs = [{"design": list(d), "snapshot_time_s": [0.45, 0.5], "hard": {"G1_mean": g},
+             "surrogate": {"rates": {"k": [kw, kw], "hbar": [1.0, 100.0]}}} for d, g, kw in zip(designs, g1, k_win)]
+    runs = [_run(d, k) for d, k in zip(designs, k_late)]
+    out = W.sieving_rate_check(recs, runs)
+    assert out["rho_late"] == pytest.approx(-1.0) and out["rho_window"] == pytest.approx(1.0)
+    assert out["rows"][0]["k_late"][0] == pytest.approx(10.0, rel=1e-9)
+    assert out["rows"][0]["hbar_decades"] == pytest.approx(2.0)

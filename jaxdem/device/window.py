@@ -1024,6 +1024,65 @@ def sign_verdict(a, se_a, b, se_b, names=("surrogate", "full runs")) -> str:
     return "unresolved (" + " and ".join(w for w, ok in zip(names, res) if not ok) + ")"
 
 
+def late_sieving_rate(run: Mapping, t0: float) -> float | None:
+    """The full run's own sieving rate constant after ``t0`` (1/s), the quantity the window's k
+    estimates: k_late = ln(M(t0) / M(T)) / (T - t0), M(t) = flesh fed by t - flesh sieved by t
+    (kg, the product basis' remainder), from ``run["series"]`` (``fed_kg`` times the run's final
+    flesh share, ``juice_flesh_kg``). None (with the reason in no record: the caller reports it)
+    where t0 is before the feed is 99.9 % in, past the run's end, or the remainder is 0."""
+    t = np.asarray(run["series"]["time"], float)
+    fed = np.asarray(run["series"]["fed_kg"], float)
+    juice = np.asarray(run["series"]["juice_flesh_kg"], float)
+    fk = run["fed_kg"]
+    share = fk["flesh"] / (fk["seed"] + fk["flesh"])
+    i = int(np.searchsorted(t, t0))
+    if i >= len(t) - 1 or fed[i] < 0.999 * fed[-1]:
+        return None
+    m0, m1 = fed[i] * share - juice[i], fed[-1] * share - juice[-1]
+    if not (m0 > 0 and m1 > 0):
+        return None
+    return float(np.log(m0 / m1) / (t[-1] - t[i]))
+
+
+def sieving_rate_check(results, runs) -> dict:
+    """Where G1's tracking fails (issue 12 section 2): per design, the window's sieving rate k
+    (anchored, per snapshot, and the unscaled ``k_window``) against the full runs' own late rate
+    (``late_sieving_rate`` after the first snapshot's time, per plan) and their hard G1, with
+    Spearman's rank correlation over the designs of hard G1 against each rate (G1 falls as k
+    rises, so tracking means rho near -1). Beside them the window's hard-sieve rate per snapshot
+    and, for G2, the anchored mean seed hazard per snapshot with its spread in decades
+    (log10 max / min). ``results``: ``experiments.window_production``
+    records; ``runs``: the full-run records of the production model (``report._at_model``)."""
+    from scipy.stats import spearmanr
+    from .report import design_of
+    rows = []
+    for r in results:
+        if r.get("hard") is None:
+            continue
+        t0 = float(np.min(r["snapshot_time_s"]))
+        mine = [x for x in runs if np.allclose(design_of(x), r["design"])]
+        late = [late_sieving_rate(x, t0) for x in mine]
+        late = [v for v in late if v is not None]
+        k = np.atleast_1d(np.asarray(r["surrogate"]["rates"]["k"], float))
+        kw = np.atleast_1d(np.asarray(r["surrogate"]["rates"].get("k_window", k), float))
+        hb = np.atleast_1d(np.asarray(r["surrogate"]["rates"]["hbar"], float))
+        hr = np.atleast_1d(np.asarray(r["surrogate"]["rates"].get("hard_rate", []), float))
+        rows.append({"design": r["design"], "t0_s": t0, "k_window": kw.tolist(), "k_anchored": k.tolist(),
+                     "hard_rate_window": hr.tolist(), "hbar_anchored": hb.tolist(),
+                     "hbar_decades": (float(np.log10(hb.max() / hb.min())) if hb.size > 1 and hb.min() > 0 else None),
+                     "k_anchored_mean": float(k.mean()),
+                     "k_anchored_se": _finite_or_none(k.std(ddof=1) / math.sqrt(len(k))) if len(k) > 1 else None,
+                     "k_late": late, "k_late_mean": float(np.mean(late)) if late else None,
+                     "hard_G1": r["hard"]["G1_mean"], "plans": len(late)})
+    ok = [x for x in rows if x["k_late_mean"] is not None]
+    out = {"rows": rows, "rho_late": None, "rho_window": None, "designs": len(ok)}
+    if len(ok) >= 3:
+        g1 = [x["hard_G1"] for x in ok]
+        out["rho_late"] = _finite_or_none(spearmanr([x["k_late_mean"] for x in ok], g1).statistic)
+        out["rho_window"] = _finite_or_none(spearmanr([x["k_anchored_mean"] for x in ok], g1).statistic)
+    return out
+
+
 #: Issue 12 section 3: the full-run central-difference steps (r/min, mm, deg).
 SIGN_STEPS = (10.0, 0.5, 2.0)
 
