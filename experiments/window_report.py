@@ -60,20 +60,24 @@ def main(argv=None) -> int:
     from jaxdem.device import report as device_report
     runs_all = device_report.load(args.runs)
     model = device_report.provisional_model(runs_all)
-    sv = sieving_rate_check(recs, [] if model is None else device_report._at_model(runs_all, model))
+    from jaxdem.device.calibration import calibrated_model
+    sv = sieving_rate_check(recs, [] if model is None else device_report._at_model(runs_all, model),
+                            scale=calibrated_model().scratch_scale)
     L += ["", "### Why G1 does not track: the sieving rate itself", "",
           "The window's k (anchored, one value per snapshot) against the full runs' own late sieving rate "
           "k_late = ln(M(t0) / M(1 s)) / (1 s - t0), M the flesh fed and not yet sieved, t0 the first snapshot's time "
           "(per plan), and the window's hard-sieve rate; last columns the anchored mean seed hazard per snapshot "
-          "(1/s) and its spread in decades.", "",
+          "(1/s) and its spread in decades, and the share of the full runs' smooth G2 that their 10 most-loaded seeds "
+          "carry (at the calibrated F0) out of the seeds fed.", "",
           "| design A/B/C | t0 (s) | window k per snapshot | k_late per plan | hard G1 | window hard-sieve rate | "
-          "seed hazard per snapshot | decades |", "|---|---|---|---|---|---|---|---|"]
+          "seed hazard per snapshot | decades | top-10 seeds' share of G2 | seeds fed |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in sv["rows"]:
         a, b, c = r["design"]
         L.append(f"| {a:g}/{b:g}/{c:g} | {r['t0_s']:.3f} | " + ", ".join(f"{v:.2f}" for v in r["k_anchored"]) + " | "
                  + (", ".join(f"{v:.2f}" for v in r["k_late"]) or "n/a") + f" | {_f(r['hard_G1'])} | "
                  + ", ".join(f"{v:.2f}" for v in r["hard_rate_window"]) + " | "
-                 + ", ".join(f"{v:.3g}" for v in r["hbar_anchored"]) + f" | {_f(r['hbar_decades'], 1)} |")
+                 + ", ".join(f"{v:.3g}" for v in r["hbar_anchored"]) + f" | {_f(r['hbar_decades'], 1)} | "
+                 f"{_f(r['g2_top10_share'])} | {_f(r['seeds_fed'], 0)} |")
     L += ["", f"Spearman's rank correlation over the {sv['designs']} designs of the hard G1 with the full runs' k_late: "
           f"{_f(sv['rho_late'])}; with the window's mean k: {_f(sv['rho_window'])} (tracking is rho near -1: G1 falls "
           "as k rises)."]

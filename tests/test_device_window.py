@@ -512,3 +512,14 @@ def test_sieving_rate_check_ranks_hard_g1_against_both_rates():
     assert out["rho_late"] == pytest.approx(-1.0) and out["rho_window"] == pytest.approx(1.0)
     assert out["rows"][0]["k_late"][0] == pytest.approx(10.0, rel=1e-9)
     assert out["rows"][0]["hbar_decades"] == pytest.approx(2.0)
+    assert out["rows"][0]["g2_top10_share"] is None                    # no scale, no seed loads
+
+
+def test_g2_concentration_counts_the_heaviest_seeds():
+    """Two of four fed seeds carry all the load: their share is 1; one of two equal ones 1/2; an
+    unfed seed does not count; no load gives None."""
+    from jaxdem.device.outcomes import g2_concentration
+    loads = {"load_sum": [0.0, 16.0, 16.0, 0.0, 1e6], "mass": [1.0] * 5, "fed": [True, True, True, True, False]}
+    assert g2_concentration(loads, 2.0, top=2, modulus=4.0) == pytest.approx(1.0)
+    assert g2_concentration(loads, 2.0, top=1, modulus=4.0) == pytest.approx(0.5)
+    assert g2_concentration({**loads, "load_sum": [0.0] * 5}, 2.0) is None

@@ -151,6 +151,17 @@ def g2_at_scale(loads: dict, scale, modulus=damage_mod.WEIBULL_MODULUS, basis: s
             "G2_smooth": damage_mod.scratch_rate(prob, mass, sample)}
 
 
+def g2_concentration(loads: dict, scale, top: int = 10, modulus=damage_mod.WEIBULL_MODULUS) -> float | None:
+    """The share of the smooth product-basis G2 (``g2_at_scale``) carried by the ``top`` seeds
+    with the largest m_b P_b: how few loading events decide a run's G2 (1: all of it). None
+    where no fed seed has P_b > 0."""
+    s = np.asarray(loads["load_sum"], float)
+    prob = -np.expm1(-s * float(scale) ** -float(modulus))
+    w = np.where(np.asarray(loads["fed"], bool), np.asarray(loads["mass"], float), 0.0) * prob
+    tot = float(w.sum())
+    return float(np.sort(w)[::-1][:int(top)].sum() / tot) if tot > 0 else None
+
+
 def outcomes_numpy(system, state, **kw) -> dict:
     """``outcomes`` as plain floats, plus the exact per-kind counts of the balance."""
     res = {k: float(v) for k, v in outcomes(system, state, **kw).items()}

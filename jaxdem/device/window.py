@@ -1044,14 +1044,30 @@ def late_sieving_rate(run: Mapping, t0: float) -> float | None:
     return float(np.log(m0 / m1) / (t[-1] - t[i]))
 
 
-def sieving_rate_check(results, runs) -> dict:
+def _concentration(run, scale):
+    """``outcomes.g2_concentration`` of a full run at F0 = ``scale``; None without either."""
+    from . import calibration as cal_mod
+    from .outcomes import g2_concentration
+    if scale is None or not run.get("seed_loads"):
+        return None
+    loads, modulus = cal_mod._loads(run)
+    return g2_concentration(loads, scale, modulus=modulus)
+
+
+def _mean_or_none(vals):
+    vals = [v for v in vals if v is not None]
+    return float(np.mean(vals)) if vals else None
+
+
+def sieving_rate_check(results, runs, scale: float | None = None) -> dict:
     """Where G1's tracking fails (issue 12 section 2): per design, the window's sieving rate k
     (anchored, per snapshot, and the unscaled ``k_window``) against the full runs' own late rate
     (``late_sieving_rate`` after the first snapshot's time, per plan) and their hard G1, with
     Spearman's rank correlation over the designs of hard G1 against each rate (G1 falls as k
     rises, so tracking means rho near -1). Beside them the window's hard-sieve rate per snapshot
     and, for G2, the anchored mean seed hazard per snapshot with its spread in decades
-    (log10 max / min). ``results``: ``experiments.window_production``
+    (log10 max / min), and with ``scale`` (F0, N) the share of the full runs' smooth G2 that
+    their 10 most-loaded seeds carry (``outcomes.g2_concentration``, mean over plans). ``results``: ``experiments.window_production``
     records; ``runs``: the full-run records of the production model (``report._at_model``)."""
     from scipy.stats import spearmanr
     from .report import design_of
@@ -1073,7 +1089,9 @@ def sieving_rate_check(results, runs) -> dict:
                      "k_anchored_mean": float(k.mean()),
                      "k_anchored_se": _finite_or_none(k.std(ddof=1) / math.sqrt(len(k))) if len(k) > 1 else None,
                      "k_late": late, "k_late_mean": float(np.mean(late)) if late else None,
-                     "hard_G1": r["hard"]["G1_mean"], "plans": len(late)})
+                     "hard_G1": r["hard"]["G1_mean"], "plans": len(late),
+                     "g2_top10_share": _mean_or_none([_concentration(x, scale) for x in mine]),
+                     "seeds_fed": _mean_or_none([float(np.sum(x["seed_loads"]["fed"])) for x in mine if x.get("seed_loads")])})
     ok = [x for x in rows if x["k_late_mean"] is not None]
     out = {"rows": rows, "rho_late": None, "rho_window": None, "designs": len(ok)}
     if len(ok) >= 3:
