@@ -3,6 +3,8 @@
 * :func:`surface_plot`: for one response, a 3-D surface (top row) and a contour
   map (bottom row) for every factor pair, the remaining factors held at a chosen
   level (default centre) — the layout of the seed paper's Fig. 18.
+* :func:`horizon_figure`: a window gradient's mean +- sd over snapshots and its AD-vs-FD error
+  against the window length H (issue 12's choice of H).
 * :func:`normal_probability_plot`: externally studentized residuals
   t_i = e_i / sqrt(MSE_(i) (1 - h_ii)), MSE_(i) = (SSE - e_i^2/(1-h_ii)) / (n-p-1),
   against normal probability (Blom positions (i - 3/8)/(n + 1/4)) — the check of
@@ -14,6 +16,7 @@ import os
 from itertools import combinations
 
 import matplotlib
+import matplotlib.ticker
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -22,7 +25,7 @@ from scipy import stats  # noqa: E402
 
 from .doe import natural_to_coded  # noqa: E402
 
-__all__ = ["studentized_residuals", "surface_plot", "normal_probability_plot", "all_plots"]
+__all__ = ["studentized_residuals", "surface_plot", "normal_probability_plot", "all_plots", "horizon_figure"]
 
 
 def studentized_residuals(model) -> np.ndarray:
@@ -100,3 +103,46 @@ def all_plots(models: dict, ranges: dict, out_dir: str, hold: dict | str = "cent
              for r, m in models.items()]
     paths.append(normal_probability_plot(models, os.path.join(out_dir, "residuals_normal.png")))
     return paths
+
+
+def _h_ticks(ax, H) -> None:
+    ax.set_xticks(H)
+    ax.set_xticklabels([f"{h:g}" for h in H])
+    ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+    ax.set_xlabel("window H (steps)")
+
+
+def horizon_figure(horizons, rows, quantities, title: str, path: str) -> str:
+    """Per-snapshot gradient mean +- sd against window length H for each ``(index, label)`` in
+    ``quantities`` (rows: ``jaxdem.device.window.gradient_statistics`` dicts, one per H), and the
+    objective's AD-vs-central-FD relative error per coordinate with the 10 % line. Returns path."""
+    H = np.asarray(horizons, float)
+    fig, axes = plt.subplots(1, len(quantities) + 1, figsize=(4.7 * (len(quantities) + 1), 4.2))
+    for ax, (qi, label) in zip(axes, quantities):
+        for j, (f, c) in enumerate(zip("ABC", ("C0", "C1", "C2"))):
+            m = np.array([r["mean"][qi][j] for r in rows])
+            sd = np.array([np.nan if r["sd"][qi][j] is None else r["sd"][qi][j] for r in rows])
+            ax.errorbar(H * (1 + 0.03 * (j - 1)), m, yerr=sd, marker="o", color=c, capsize=3, label=f"x_{f}")
+        ax.set_xscale("log")
+        ax.set_yscale("symlog", linthresh=1e-3)
+        _h_ticks(ax, H)
+        ax.set_title(label + "\nmean +- sd over snapshots", fontsize=9)
+        ax.legend(fontsize=8)
+    ax = axes[-1]
+    errs = np.array([[r["gradcheck"]["rel_err"][j] if r.get("gradcheck") else np.nan for r in rows] for j in range(3)])
+    if np.any(errs > 0):
+        for j, (f, c) in enumerate(zip("ABC", ("C0", "C1", "C2"))):
+            ax.plot(H, errs[j], marker="o", color=c, label=f"x_{f}")
+        ax.axhline(0.1, color="k", ls="--", lw=0.8, label="10 %")
+        ax.set_yscale("log")
+        ax.legend(fontsize=8)
+    else:
+        ax.text(0.5, 0.5, "no finite-difference check", ha="center", transform=ax.transAxes)
+    ax.set_xscale("log")
+    _h_ticks(ax, H)
+    ax.set_title("objective: |AD - FD| / max(|AD|, |FD|)", fontsize=9)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return str(path)

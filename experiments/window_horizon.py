@@ -25,49 +25,12 @@ from pathlib import Path
 import jax
 
 
-def _h_ticks(ax, H) -> None:
-    ax.set_xticks(H)
-    ax.set_xticklabels([f"{h:g}" for h in H])
-    ax.xaxis.set_minor_locator(__import__("matplotlib").ticker.NullLocator())
-
-
 def _figure(res: dict, path: Path) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-    H = np.array(res["horizons"], float)
-    rows = res["rows"]
-    fig, axes = plt.subplots(1, 3, figsize=(14, 4.2))
-    for ax, qi, label in ((axes[0], 0, "d k / d x (1/s per coded unit)"), (axes[1], 1, "d hbar / d x (1/s per coded unit)")):
-        for j, (f, c) in enumerate(zip("ABC", ("C0", "C1", "C2"))):
-            m = np.array([r["mean"][qi][j] for r in rows])
-            s = np.array([np.nan if r["sd"][qi][j] is None else r["sd"][qi][j] for r in rows])
-            ax.errorbar(H * (1 + 0.03 * (j - 1)), m, yerr=s, marker="o", color=c, capsize=3, label=f"x_{f}")
-        ax.set_xscale("log")
-        ax.set_yscale("symlog", linthresh=1e-3)
-        _h_ticks(ax, H)
-        ax.set_xlabel("window H (steps)")
-        ax.set_title(label + "\nmean +- sd over snapshots", fontsize=9)
-        ax.legend(fontsize=8)
-    ax = axes[2]
-    errs = np.array([[r["gradcheck"]["rel_err"][j] if "gradcheck" in r else np.nan for r in rows] for j in range(3)])
-    if np.any(errs > 0):
-        for j, (f, c) in enumerate(zip("ABC", ("C0", "C1", "C2"))):
-            ax.plot(H, errs[j], marker="o", color=c, label=f"x_{f}")
-        ax.axhline(0.1, color="k", ls="--", lw=0.8, label="10 %")
-        ax.set_yscale("log")
-        ax.legend(fontsize=8)
-    else:
-        ax.text(0.5, 0.5, "no finite-difference check", ha="center", transform=ax.transAxes)
-    ax.set_xscale("log")
-    _h_ticks(ax, H)
-    ax.set_xlabel("window H (steps)")
-    ax.set_title("objective: |AD - FD| / max(|AD|, |FD|)", fontsize=9)
-    fig.suptitle(f"device window, small case ({res['case']['spheres']} spheres, {res['case']['snapshots']} snapshots,"
-                 f" dt {res['dt_s']:.3g} s)", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    from design.plots import horizon_figure
+    horizon_figure(res["horizons"], res["rows"], ((0, "d k / d x (1/s per coded unit)"),
+                                                  (1, "d hbar / d x (1/s per coded unit)")),
+                   f"device window, small case ({res['case']['spheres']} spheres, {res['case']['snapshots']} snapshots,"
+                   f" dt {res['dt_s']:.3g} s)", path)
 
 
 def main(argv=None) -> int:

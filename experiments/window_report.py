@@ -107,6 +107,13 @@ def main(argv=None) -> int:
                             + ", ".join(f"{v:.3g}" for v in gc["rel_err"]) + f" | {norm:.3g}")
                 L.append(f"| {r['horizon']} | " + " | ".join(cells) + " | " + tail + " |")
         if centre.get("horizons"):
+            from design.plots import horizon_figure
+            hs = [r["horizon"] for r in centre["horizons"]]
+            horizon_figure(hs, centre["horizons"], ((2, "d G1 / d x (% per coded unit)"), (3, "d G2 / d x (% per coded unit)")),
+                           f"device window, production slice at {centre['design']} ({centre['spheres']} sphere slots, "
+                           f"{centre['plans']} snapshots, dt {centre['dt_s']:.3g} s)", d / "production_horizon.png")
+            L += ["", "![Gradient against H at the centre](production_horizon.png)"]
+        if centre.get("horizons"):
             extra = [json.loads(p.read_text()) for p in sorted(d.glob("signs_A110_B3_C5_seed*.json"))]
             extra = [r for r in extra if any(int(h["horizon"]) == centre["horizon"] for h in r.get("horizons") or [])]
             sa = sign_agreement([centre] + extra)
