@@ -60,7 +60,8 @@ def main(argv=None) -> int:
     key = jax.random.PRNGKey(args.seed)
     t0 = time.perf_counter()
     anchor_path = W.ANCHOR_PATH if args.anchor_file is None else Path(args.anchor_file)
-    scales = (1.0, 1.0) if args.anchor else (None if args.anchor_file is None else W.load_scales(anchor_path)[0])
+    scales, scales_source = ((1.0, 1.0), "anchored here") if args.anchor else \
+        W.load_scales(None if args.anchor_file is None else anchor_path)
     win = W.device_window(design, plans=K, seed=args.seed, measure_cost=False, scales=scales)
     res = {"design": design, "plans": K, "seed": args.seed, "horizon": int(win.config.horizon),
            "spheres": int(win.sep.state.particles.capacity), "dt_s": float(win.sep.system.dt),
@@ -82,8 +83,7 @@ def main(argv=None) -> int:
         anchor_path.parent.mkdir(parents=True, exist_ok=True)
         anchor_path.write_text(json.dumps(strict_json(res["anchor"]), indent=1, allow_nan=False))
     res["scales"] = np.asarray(win.scales).tolist()
-    res["scales_source"] = "anchored here" if args.anchor else W.load_scales(None if args.anchor_file is None
-                                                                             else anchor_path)[1]
+    res["scales_source"] = scales_source
     t1 = time.perf_counter()
     v, g, aux = win.value_and_grad(x, key)
     res["wall_s"]["value_and_grad"] = time.perf_counter() - t1

@@ -113,7 +113,6 @@ def main(argv=None) -> int:
                            f"device window, production slice at {centre['design']} ({centre['spheres']} sphere slots, "
                            f"{centre['plans']} snapshots, dt {centre['dt_s']:.3g} s)", d / "production_horizon.png")
             L += ["", "![Gradient against H at the centre](production_horizon.png)"]
-        if centre.get("horizons"):
             extra = [json.loads(p.read_text()) for p in sorted(d.glob("signs_A110_B3_C5_seed*.json"))]
             extra = [r for r in extra if any(int(h["horizon"]) == centre["horizon"] for h in r.get("horizons") or [])]
             sa = sign_agreement([centre] + extra)

@@ -134,6 +134,11 @@ def seed_loads(system, state) -> dict:
     return {"load_sum": seg(load), "mass": seg(p.mass), "fed": fed, "outlet": out, "u": dp.scratch_u[:nb]}
 
 
+def scratch_probability(load_sum, scale, modulus=damage_mod.WEIBULL_MODULUS):
+    """P_b = 1 - exp(-S_b / F0^m) of seeds with Weibull load sums S_b (N^m) at scale F0 (N)."""
+    return -jnp.expm1(-load_sum * jnp.exp(-modulus * jnp.log(jnp.asarray(scale, load_sum.dtype))))
+
+
 def g2_at_scale(loads: dict, scale, modulus=damage_mod.WEIBULL_MODULUS, basis: str = "product") -> dict:
     """G2 (hard and smooth, %) of the seeds in ``loads`` (``seed_loads``, arrays or lists) scored
     at Weibull scale ``scale`` (N) and ``modulus``: P_b = 1 - exp(-S_b / F0^m) over the sample of
@@ -144,7 +149,7 @@ def g2_at_scale(loads: dict, scale, modulus=damage_mod.WEIBULL_MODULUS, basis: s
     if basis not in ("outlet", "product"):
         raise ConfigError(f"basis: 'outlet' or 'product', got {basis!r}")
     s = jnp.asarray(loads["load_sum"])
-    prob = -jnp.expm1(-s * jnp.exp(-modulus * jnp.log(jnp.asarray(scale, s.dtype))))
+    prob = scratch_probability(s, scale, modulus)
     sample = jnp.asarray(loads["fed" if basis == "product" else "outlet"], bool)
     mass = jnp.asarray(loads["mass"], s.dtype)
     return {"G2": damage_mod.scratch_rate(prob, mass, sample, jnp.asarray(loads["u"], s.dtype)),
@@ -155,8 +160,7 @@ def g2_concentration(loads: dict, scale, top: int = 10, modulus=damage_mod.WEIBU
     """The share of the smooth product-basis G2 (``g2_at_scale``) carried by the ``top`` seeds
     with the largest m_b P_b: how few loading events decide a run's G2 (1: all of it). None
     where no fed seed has P_b > 0."""
-    s = np.asarray(loads["load_sum"], float)
-    prob = -np.expm1(-s * float(scale) ** -float(modulus))
+    prob = np.asarray(scratch_probability(jnp.asarray(loads["load_sum"]), scale, modulus), float)
     w = np.where(np.asarray(loads["fed"], bool), np.asarray(loads["mass"], float), 0.0) * prob
     tot = float(w.sum())
     return float(np.sort(w)[::-1][:int(top)].sum() / tot) if tot > 0 else None

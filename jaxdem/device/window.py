@@ -1028,8 +1028,8 @@ def late_sieving_rate(run: Mapping, t0: float) -> float | None:
     """The full run's own sieving rate constant after ``t0`` (1/s), the quantity the window's k
     estimates: k_late = ln(M(t0) / M(T)) / (T - t0), M(t) = flesh fed by t - flesh sieved by t
     (kg, the product basis' remainder), from ``run["series"]`` (``fed_kg`` times the run's final
-    flesh share, ``juice_flesh_kg``). None (with the reason in no record: the caller reports it)
-    where t0 is before the feed is 99.9 % in, past the run's end, or the remainder is 0."""
+    flesh share, ``juice_flesh_kg``). None where t0 is before the feed is 99.9 % in or at the
+    run's end, or where nothing is left to sieve."""
     t = np.asarray(run["series"]["time"], float)
     fed = np.asarray(run["series"]["fed_kg"], float)
     juice = np.asarray(run["series"]["juice_flesh_kg"], float)
@@ -1067,8 +1067,8 @@ def sieving_rate_check(results, runs, scale: float | None = None) -> dict:
     rises, so tracking means rho near -1). Beside them the window's hard-sieve rate per snapshot
     and, for G2, the anchored mean seed hazard per snapshot with its spread in decades
     (log10 max / min), and with ``scale`` (F0, N) the share of the full runs' smooth G2 that
-    their 10 most-loaded seeds carry (``outcomes.g2_concentration``, mean over plans). ``results``: ``experiments.window_production``
-    records; ``runs``: the full-run records of the production model (``report._at_model``)."""
+    their 10 most-loaded seeds carry (``outcomes.g2_concentration``, mean over plans).
+    ``results``: ``experiments.window_production`` records; ``runs``: the full-run records of the production model (``report._at_model``)."""
     from scipy.stats import spearmanr
     from .report import design_of
     rows = []
@@ -1117,10 +1117,12 @@ def sign_agreement(records, hard_at=hard_outcomes, steps=SIGN_STEPS) -> dict:
     interval and are not independent); with fewer, the mean over all snapshots, se = sd /
     sqrt(snapshots). ``hard_at(design)`` gives the full runs (``hard_outcomes``; ConfigError where
     none). Full-run FD per coded unit, fd = (mean(+) - mean(-)) / (2 step) * half_range, with the
-    Welch se of the two plan means (the verdict's; each side >= 3 plans, else None: unresolved)
+    Welch se of the two plan means (``design.compare.difference``: the verdict's; each side >= 3
+    plans, else None: unresolved)
     and the paired se over the plans run at both designs (common random numbers: same mixture
     plan; reported, not used for the verdict). Verdicts by :func:`sign_verdict`, names ("AD",
     "full runs")."""
+    from design.compare import difference
     from design.optimise import RANGES
     records = [records] if isinstance(records, Mapping) else list(records)
     x0 = np.asarray(records[0]["design"], float)
@@ -1165,8 +1167,9 @@ def sign_agreement(records, hard_at=hard_outcomes, steps=SIGN_STEPS) -> dict:
                 k = half / (2 * steps[i])
                 vp, vm = np.asarray(hp[q], float), np.asarray(hm[q], float)
                 cell["fd"] = float((vp.mean() - vm.mean()) * k)
-                if len(vp) >= 3 and len(vm) >= 3:
-                    cell["fd_se"] = float(math.sqrt(vp.var(ddof=1) / len(vp) + vm.var(ddof=1) / len(vm)) * k)
+                welch = difference(hp, hm, q)
+                if welch is not None:
+                    cell["fd_se"] = welch["se"] * k
                 common = sorted(set(hp["plans"]) & set(hm["plans"]))
                 if len(common) >= 3:
                     d = np.array([vp[hp["plans"].index(p)] - vm[hm["plans"].index(p)] for p in common]) * k
