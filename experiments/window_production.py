@@ -60,6 +60,8 @@ def main(argv=None) -> int:
     key = jax.random.PRNGKey(args.seed)
     t0 = time.perf_counter()
     anchor_path = W.ANCHOR_PATH if args.anchor_file is None else Path(args.anchor_file)
+    if args.anchor_file is not None and not args.anchor and not anchor_path.is_file():
+        raise ConfigError(f"--anchor-file: {anchor_path} is not a file (write one with --anchor first)")
     scales, scales_source = ((1.0, 1.0), "anchored here") if args.anchor else \
         W.load_scales(None if args.anchor_file is None else anchor_path)
     win = W.device_window(design, plans=K, seed=args.seed, measure_cost=False, scales=scales)

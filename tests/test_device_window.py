@@ -523,3 +523,10 @@ def test_g2_concentration_counts_the_heaviest_seeds():
     assert g2_concentration(loads, 2.0, top=2, modulus=4.0) == pytest.approx(1.0)
     assert g2_concentration(loads, 2.0, top=1, modulus=4.0) == pytest.approx(0.5)
     assert g2_concentration({**loads, "load_sum": [0.0] * 5}, 2.0) is None
+
+
+def test_window_production_names_a_missing_anchor_file(tmp_path):
+    """--anchor-file pointing nowhere (without --anchor) stops before any build, naming the option."""
+    from experiments import window_production
+    with pytest.raises(ConfigError, match="--anchor-file"):
+        window_production.main(["--anchor-file", str(tmp_path / "none.json"), "--out", str(tmp_path / "o.json")])
