@@ -224,8 +224,11 @@ def drift(p: Particles, dt):
 def update_neighbours(system: System, state: State, p: Particles):
     """Stage 2: jax-md update; remap pair history to the new slots when the list changed."""
     nbrs = state.nbrs.update(search_positions(p.pos, p.active, system.lo, system.park))
-    changed = jnp.any(nbrs.idx != state.nbrs.idx)
-    hist = lax.cond(changed, lambda h: remap_history(state.nbrs.idx, nbrs.idx, h), lambda h: h, state.pair_hist)
+    # a rebuild, and only a rebuild, moves the reference positions (it runs once some sphere has
+    # moved skin / 2); comparing them costs N x 3 per step where comparing the lists cost N x K,
+    # and a rebuild that left the list as it was remaps the history onto itself (identity)
+    rebuilt = jnp.any(nbrs.reference_position != state.nbrs.reference_position)
+    hist = lax.cond(rebuilt, lambda h: remap_history(state.nbrs.idx, nbrs.idx, h), lambda h: h, state.pair_hist)
     return nbrs, hist
 
 

@@ -21,6 +21,7 @@ import jax.numpy as jnp
 from .contact.base import ContactHistory, ContactInput, safe_norm
 from .geometry.walls import wall_contact_frame
 from .materials import effective_shear, effective_youngs
+from .neighbours import row_prefix_counts
 from .state import Particles
 
 
@@ -132,6 +133,26 @@ def pair_candidates(p: Particles, idx, hist: ContactHistory, exclude, margin: fl
 
 
 _SMALL = 16384  # slots
+_BLOCK = 64  # rows per block of the two-level row offsets in ``compact_slots``
+
+
+def compact_slots(mask, size: int):
+    """(size,) int32: the flat indices (row-major) of the first ``size`` True entries of ``mask``
+    (N, K) bool, in ascending order, padded with 0 -- ``jnp.nonzero(mask.ravel(), size=size,
+    fill_value=0)[0]`` without its N K-long cumulative sum (~1 ms of a 9 ms production step on
+    XLA:CPU, see ``neighbours.row_prefix_counts``).
+
+    A slot's destination is its row's offset plus its rank within the row; the row offsets are
+    ranks within blocks of ``_BLOCK`` rows plus an int32 cumulative sum over the N / 64 blocks."""
+    n, k = mask.shape
+    rank = row_prefix_counts(mask)                                                 # (N, K) exclusive
+    counts = jnp.sum(mask, axis=1, dtype=jnp.int32)                                # (N,)
+    nb = -(-n // _BLOCK)
+    blocks = jnp.pad(counts, (0, nb * _BLOCK - n)).reshape(nb, _BLOCK)
+    totals = jnp.sum(blocks, axis=1)
+    offsets = (row_prefix_counts(blocks) + (jnp.cumsum(totals) - totals)[:, None]).reshape(-1)[:n]
+    dest = jnp.where(mask, offsets[:, None] + rank, size).reshape(-1)
+    return jnp.zeros(size, jnp.int32).at[dest].set(jnp.arange(n * k, dtype=jnp.int32), mode="drop")
 
 
 def pair_forces(law, p: Particles, materials, idx, hist: ContactHistory, exclude, dt,
@@ -178,7 +199,7 @@ def pair_forces(law, p: Particles, materials, idx, hist: ContactHistory, exclude
 
     def compact(cap):
         def branch(_):
-            slots = jnp.nonzero(cand_flat, size=cap, fill_value=0)[0]
+            slots = compact_slots(cand, cap)
             return evaluate(slots, jnp.arange(cap) < count)
         return branch
 

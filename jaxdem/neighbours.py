@@ -145,6 +145,21 @@ def _grid(spec: NeighbourSpec):
                 partition._neighboring_cells_arr(3))
 
 
+def row_prefix_counts(mask, inclusive: bool = False):
+    """(..., K) int32: per row (last axis) the number of True (or integer counts) of ``mask``
+    before each entry (``inclusive``: up to and including it) -- ``jnp.cumsum(mask, -1)`` (minus
+    ``mask`` when exclusive) as one matmul with a (K, K) triangular ones matrix.
+
+    Why: XLA:CPU lowers a cumulative sum to a reduce-window whose cost grows with the window and
+    runs it outside the fast kernels; the matmul runs at full speed (the rebuild's two cumulative
+    sums were ~6 ms of its 14 ms on the loaded device slice). Exact while every row sum stays
+    below 2^24 (float32 integers); callers' rows hold at most a few thousand."""
+    k = mask.shape[-1]
+    a = jnp.arange(k)
+    tri = ((a[:, None] <= a[None, :]) if inclusive else (a[:, None] < a[None, :])).astype(jnp.float32)
+    return jnp.matmul(mask.astype(jnp.float32), tri, precision=lax.Precision.HIGHEST).astype(jnp.int32)
+
+
 def rebuild_dense(spec: NeighbourSpec, position, cell_capacity: int, width: int):
     """The Dense list jax-md's cell-list rebuild gives, slot for slot, in structure-of-arrays form.
 
@@ -191,14 +206,13 @@ def rebuild_dense(spec: NeighbourSpec, position, cell_capacity: int, width: int)
     if spec.groups:
         g = jnp.asarray(np.asarray(spec.groups, np.int32))
         keep &= ~((g[:, None, None] >= 0) & (g[order][k] == g[:, None, None]))
-    # rank of each kept candidate in its row, in candidate order: a cumulative count within each
-    # cell's C slots plus the kept count of the row's earlier cells. Why not one cumulative sum
-    # over the row's 27 C candidates (and a binary search of it per slot): XLA:CPU lowers a
-    # cumulative sum to a reduce-window whose cost grows with the window, so the two short ones
-    # plus one scatter cost about a fifth (measured on the loaded device slice)
-    inner = jnp.cumsum(keep.astype(jnp.int32), axis=2)  # (N, 27, C)
+    # rank of each kept candidate in its row, in candidate order: a running count within each
+    # cell's C slots plus the kept count of the row's earlier cells. Why not one running count
+    # over the row's 27 C candidates (and a binary search of it per slot): two short counts plus
+    # one scatter cost about a fifth (measured on the loaded device slice)
+    inner = row_prefix_counts(keep, inclusive=True)  # (N, 27, C)
     per_cell = inner[:, :, -1]
-    before = jnp.cumsum(per_cell, axis=1) - per_cell  # (N, 27)
+    before = row_prefix_counts(per_cell)  # (N, 27)
     total = jnp.sum(per_cell, axis=1)
     rank = jnp.where(keep, inner - 1 + before[:, :, None], width)
     dest = (jnp.arange(n, dtype=jnp.int32)[:, None, None] * (width + 1) + jnp.minimum(rank, width)).reshape(-1)

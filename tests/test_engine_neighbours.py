@@ -206,3 +206,29 @@ def test_compacted_buffer_ladder_gives_the_full_evaluation():
         out = run(levels)
         for a, b in zip(jax.tree_util.tree_leaves(full), jax.tree_util.tree_leaves(out)):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("n,k,density", [(1, 1, 1.0), (70, 5, 0.3), (3494, 39, 0.01), (200, 64, 0.9), (129, 3, 0.0)])
+def test_compact_slots_is_nonzero(n, k, density):
+    """The pair stage's compaction is jnp.nonzero's first ``size`` flat indices, entry for entry,
+    for buffers smaller than, equal to and larger than the number of candidates."""
+    from jaxdem.forces import compact_slots
+    rng = np.random.default_rng(n * k)
+    mask = jnp.asarray(rng.random((n, k)) < density)
+    count = int(mask.sum())
+    for size in {1, max(count // 2, 1), max(count, 1), count + 7, n * k}:
+        want = np.asarray(jnp.nonzero(mask.reshape(-1), size=size, fill_value=0)[0])
+        got = np.asarray(jax.jit(compact_slots, static_argnums=1)(mask, size))
+        np.testing.assert_array_equal(got, want)
+
+
+def test_row_prefix_counts_is_cumsum():
+    """The matmul running count equals the integer cumulative sum along the last axis, inclusive
+    and exclusive, for booleans and small integer counts."""
+    from jaxdem.neighbours import row_prefix_counts
+    rng = np.random.default_rng(9)
+    for x in (rng.random((50, 27, 12)) < 0.4, rng.integers(0, 40, (300, 64))):
+        xj = jnp.asarray(x)
+        c = np.cumsum(np.asarray(x, np.int64), axis=-1)
+        np.testing.assert_array_equal(np.asarray(row_prefix_counts(xj, inclusive=True)), c)
+        np.testing.assert_array_equal(np.asarray(row_prefix_counts(xj)), c - np.asarray(x, np.int64))
