@@ -182,8 +182,7 @@ def rebuild_dense(spec: NeighbourSpec, position, cell_capacity: int, width: int)
     n = position.shape[0]
     cell_size, per_side, count, mult, shifts = _grid(spec)
     cutoff_sq = (spec.cutoff + spec.skin) ** 2
-    cells = jnp.mod(jnp.array(position / cell_size, dtype=jnp.int32), per_side)  # (N, 3)
-    hashes = jnp.sum(cells * mult, axis=1)
+    cells, hashes = _cells(spec, position)  # (N, 3), (N,)
     order = jnp.argsort(hashes)  # stable, as jax-md's
     occupancy = jax.ops.segment_sum(jnp.ones_like(hashes), hashes, count)  # (cells,)
     start = jnp.cumsum(occupancy) - occupancy
@@ -249,6 +248,20 @@ def _update_dense(spec: NeighbourSpec, position, nbrs, **kwargs):
     moved = jax.vmap(lambda a, b: space.square_distance(displacement(a, b)))(position, nbrs.reference_position)
     moved = jnp.where(position[:, axis] < park_from, moved, 0.0)
     return lax.cond(jnp.any(moved > threshold_sq), rebuild, lambda _: nbrs, (position, nbrs.error))
+
+
+def cell_occupancy(spec: NeighbourSpec, pos, active, lo, park):
+    """() int32: the most spheres in one cell of ``spec``'s cell grid (the rebuild's cells,
+    ``_grid``), parked slots included as the rebuild sees them. Shapes: pos (N, 3), active (N,)."""
+    _, hashes = _cells(spec, search_positions(pos, active, lo, park))
+    return jnp.max(jax.ops.segment_sum(jnp.ones_like(hashes), hashes, _grid(spec)[2]))
+
+
+def _cells(spec: NeighbourSpec, position):
+    """(N, 3) int32 cell of each search position and (N,) its hash, as jax-md's cell list."""
+    cell_size, per_side, _, mult, _ = _grid(spec)
+    cells = jnp.mod(jnp.array(position / cell_size, dtype=jnp.int32), per_side)
+    return cells, jnp.sum(cells * mult, axis=1)
 
 
 def search_positions(pos, active, lo, park):

@@ -124,3 +124,22 @@ def test_remap_history_follows_each_partner(k_old, k_new):
                     survivors += 1
         np.testing.assert_array_equal(np.asarray(leaf_new), want)
     assert survivors >= 4 * 150
+
+
+def test_cell_occupancy_counts_the_fullest_cell():
+    """Seven spheres placed inside one cell (cell side cutoff + skin = 6 mm), the rest of a
+    sparse lattice one per cell, parked slots spread one per folded cell: the count is 7; jax-md's
+    allocation (capacity = multiplier x fullest cell) agrees."""
+    from jaxdem.neighbours import cell_occupancy
+    box = (0.06, 0.06, 0.06)
+    spec = NeighbourSpec(lo=(0.0, 0.0, 0.0), hi=box, cutoff=0.0048, skin=0.0012)
+    g = (np.arange(10) + 0.5) * 0.006
+    pos = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)[:500]
+    pos[:7] = 0.0553 + 0.0004 * np.arange(7)[:, None]  # all in cell (9, 9, 9), which no lattice point holds
+    active = np.ones(len(pos), bool)
+    active[-20:] = False
+    park = jnp.asarray(spec.park_positions(len(pos)))
+    got = int(cell_occupancy(spec, jnp.asarray(pos), jnp.asarray(active), jnp.zeros(3), park))
+    assert got == 7
+    nbrs = spec.allocator()(search_positions(jnp.asarray(pos), jnp.asarray(active), jnp.zeros(3), park))
+    assert nbrs.cell_list_capacity == int(7 * spec.capacity_multiplier)

@@ -88,18 +88,23 @@ def test_masked_list_gives_the_same_forces_and_torques():
 
 @pytest.mark.slow  # 55 s
 def test_sizing_lattice_never_folds_in_a_periodic_slice():
-    """On a simple cubic lattice of spacing s, a point sees 26 others within cutoff + skin when
-    sqrt(3) s < cutoff + skin < 2 s; jax-md sizes the width to int(26 x multiplier). A lattice
-    longer than the period folds onto itself and would double that."""
+    """On a simple cubic lattice of spacing s, a point sees the lattice vectors v != 0 with
+    |v| s < cutoff + skin (18 for the production 3.5 mm: the 6 faces and 12 edges); jax-md sizes
+    the width to int(count x multiplier). A lattice longer than the period folds onto itself and
+    would double that."""
     cfg = sep_mod.SLICE
     sep = sep_mod.build_separator(cfg, 110.0, 3.0, 5.0, plan=0)
     spec = sep.system.neighbour
     s = cfg.neighbour_spacing
     reach = spec.cutoff + spec.skin
-    assert math.sqrt(3.0) * s < reach < 2.0 * s  # the analytic count below applies
+    v = np.stack(np.meshgrid(*[np.arange(-3, 4)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    r = s * np.linalg.norm(v, axis=1)
+    assert 3 * s > reach  # the vectors counted cover the reach
+    count = int(np.sum((r > 0) & (r < reach)))
+    assert count == 18
     g = sep_mod.sizing_lattice(sep.state.particles.capacity, s, spec.box, spec.period)
     assert g[:, 0].max() - g[:, 0].min() <= spec.period - s + 1e-12
-    assert sep.state.nbrs.idx.shape[1] == int(26 * spec.capacity_multiplier)
+    assert sep.state.nbrs.idx.shape[1] == int(count * spec.capacity_multiplier)
 
 
 def test_cell_list_capacity_changes_no_force():

@@ -120,7 +120,11 @@ class SeparatorConfig:
     lost_margin: float = 1e-3  # m
     smoothing: float = 0.0  # m, Hertz onset smoothing of the contact laws (0: hard contacts)
     skin: float | None = None  # neighbour-list skin (None: engine default 0.5 r_max)
-    neighbour_spacing: float = 3.4e-3  # m, sphere spacing of the dense packing the lists are sized for
+    # m, sphere spacing of the dense packing the lists are sized for: at 3.5 mm a lattice point sees
+    # 18 others within cutoff + skin (6.02 mm), width 27; the largest row measured over full 1 s runs
+    # is 17 (experiments/results/bench/occupancy_*.json). 3.4 mm (26 others, width 39) cost a third
+    # more per slot for slots that stayed empty; a row that outgrows it reallocates and re-runs
+    neighbour_spacing: float = 3.5e-3
     pad_material: str | None = None  # None: pads are steel, as the paper models every part
     g1_basis: str = "outlet"  # which G1 the run reports as G1 (G1_BASES); both are always computed
     scratch_scale: float = damage_mod.DEFAULT_SCALE  # N, Weibull scale F0 of the scratch rule (to calibrate)
