@@ -117,6 +117,7 @@ def main(argv=None) -> int:
     ap.add_argument("--config", default=sep_mod.PRODUCTION.name, choices=tuple(sep_mod.CONFIGS))
     ap.add_argument("--pulp-cohesion", type=float, default=None)
     ap.add_argument("--pulp-drain", type=float, default=None)
+    ap.add_argument("--note", default=None, help="what this run measures (kept in the JSON, printed in BENCHMARKS)")
     a = ap.parse_args(argv)
     import dataclasses
     cfg = sep_mod.CONFIGS[a.config]
@@ -139,6 +140,8 @@ def main(argv=None) -> int:
            "skin_m": sep.system.neighbour.skin, "cutoff_m": sep.system.neighbour.cutoff,
            "built_width": int(sep.state.nbrs.idx.shape[1]), "runs": runs,
            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
+    if a.note:
+        res["note"] = a.note
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     Path(a.out).write_text(json.dumps(res, indent=2) + "\n")
     print(json.dumps({k: v for k, v in res.items() if k != "runs"}))

@@ -35,10 +35,10 @@ def device_section(d: dict, others: dict | None = None) -> str:
         "| pair forces (ms) | wall forces (ms) | device stage (ms) |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    rows = [("device_slice.json", r) for r in runs]
-    rows += [(name, r) for name, o in sorted((others or {}).items()) for r in o["runs"]]
-    for fname, r in rows:
-        tag = "" if r["neighbour_width"] == d["built_width"] else f" (built {d['built_width']}, reallocated on overflow)"
+    rows = [("device_slice.json", r, d["built_width"]) for r in runs]
+    rows += [(name, r, o["built_width"]) for name, o in sorted((others or {}).items()) for r in o["runs"]]
+    for fname, r, built in rows:
+        tag = "" if r["neighbour_width"] == built else f" (built {built}, reallocated on overflow)"
         bad = "" if not r["error_bits"] else " **(list overflowed: not valid)**"
         lines.append(f"| {fname} | {r['neighbour_width']}{tag}{bad} | {r['active_spheres']} | {r['ms_per_step']:.2f} | "
                      f"{_g(r['particle_steps_per_s'])} | {r['steps_per_rebuild']:.1f} | {r['rebuild_ms']:.1f} | "
@@ -53,7 +53,7 @@ def device_section(d: dict, others: dict | None = None) -> str:
     for name, o in sorted((others or {}).items()):
         lines += ["", f"{name}: {o['case']}; {o.get('cpu', 'CPU not recorded')}, {o['affinity']} of {o['cpus']} cores"
                       f"{'; ' + o['note'] if o.get('note') else ''}."]
-    for fname, r in rows:
+    for fname, r, _ in rows:
         if "rebuild_ms_jaxmd" in r:  # the same state rebuilt and stepped by jax-md's own update
             lines += ["", f"{fname}: on the same loaded state, one rebuild takes {r['rebuild_ms']:.1f} ms "
                           f"(`neighbours.rebuild_dense`) against {r['rebuild_ms_jaxmd']:.1f} ms (jax-md's), and over "

@@ -184,3 +184,67 @@ def test_bad_dimensions_name_the_field():
         Dimensions(shaft_radius=0.14).validate()
     with pytest.raises(ConfigError, match="length"):
         Dimensions(length=-1.0).validate()
+
+
+def _wall_forces_all_lanes(law, walls_, p, materials, hist, time, dt):
+    """The wall stage written out wall by wall over every sphere (no compaction): the reference."""
+    from jaxdem.contact import ContactInput
+    from jaxdem.materials import effective_shear, effective_youngs
+    E, nu = materials.youngs, materials.poisson
+    force, torque, hists, on_wall = 0.0, 0.0, [], []
+    for k, wall in enumerate(walls_):
+        d, n, vw = jax.vmap(lambda x: wall_contact_frame(wall, x, time))(p.pos)
+        overlap = p.radius - d
+        arm = p.radius - overlap
+        mi, mw = p.material, wall.material
+        ci = ContactInput(normal=n, overlap=overlap, velocity=p.vel + jnp.cross(p.angvel, -arm[:, None] * n) - vw,
+                          omega_rel=p.angvel - wall.motion.omega * wall.motion.axis, arm_i=arm,
+                          arm_j=jnp.zeros_like(d), radius_i=p.radius, radius_j=jnp.full_like(d, jnp.inf),
+                          r_eff=p.radius, m_eff=p.mass, e_eff=effective_youngs(E[mi], nu[mi], E[mw], nu[mw]),
+                          g_eff=effective_shear(E[mi], nu[mi], E[mw], nu[mw]),
+                          restitution=materials.restitution[mi, mw], friction=materials.friction[mi, mw],
+                          rolling_friction=materials.rolling_friction[mi, mw],
+                          surface_energy=materials.surface_energy[mi, mw], dt=jnp.full_like(d, dt))
+        out = jax.vmap(law)(ci, jax.tree_util.tree_map(lambda a: a[:, k], hist))
+        act = p.active[:, None]
+        f, t = jnp.where(act, out.force, 0.0), jnp.where(act, out.torque[:, 0], 0.0)
+        force, torque = force + f, torque + t
+        hists.append(jax.tree_util.tree_map(
+            lambda a: jnp.where(p.active.reshape((-1,) + (1,) * (a.ndim - 1)), a, 0.0), out.history))
+        on_wall.append(-jnp.sum(f, axis=0))
+    return force, torque, jax.tree_util.tree_map(lambda *a: jnp.stack(a, 1), *hists), jnp.stack(on_wall)
+
+
+def test_stacked_wall_stage_is_the_wall_by_wall_evaluation():
+    """The wall stage stacks every wall's frames and runs the law once over (W, N) lanes: forces,
+    torques, history and the load on each wall equal a wall-by-wall evaluation written here to
+    1e-12 relative (float64), on 7 000 spheres of which a third sit within reach of the screen,
+    shaft or blades, some carrying a tangential spring from the last step, a seventh inactive."""
+    from jaxdem.contact import ContactHistory, hertz_mindlin
+    from jaxdem.forces import wall_forces
+    design, ws = walls()
+    wl = tuple(ws.values())
+    rng = np.random.default_rng(5)
+    n = 7000
+    r = rng.uniform(1.5e-3, 2.5e-3, n)
+    rho = rng.uniform(DIMS.shaft_radius, DIMS.screen_radius, n)
+    near = rng.integers(0, 3, n)
+    rho = np.where(near == 0, DIMS.screen_radius - r + rng.uniform(-0.3e-3, 0.3e-3, n), rho)
+    rho = np.where(near == 1, DIMS.shaft_radius + r + rng.uniform(-0.3e-3, 0.3e-3, n), rho)
+    th = rng.uniform(0, 2 * np.pi, n)
+    pos = np.stack([rng.uniform(0, 0.03, n), rho * np.cos(th), rho * np.sin(th)], 1)
+    p = jaxdem.make_particles(pos, r, ["seed"] * n, MATS, vel=0.3 * rng.standard_normal((n, 3)),
+                              angvel=30.0 * rng.standard_normal((n, 3)), dtype=F64)
+    p = jaxdem.pytree.replace(p, active=p.active.at[::7].set(False))
+    hist = ContactHistory.zeros((n, len(wl)), F64)
+    touching = rng.random((n, len(wl))) < 0.05
+    hist = hist._replace(touching=jnp.asarray(touching, F64),
+                         shear=jnp.asarray(np.where(touching[..., None], 1e-5 * rng.standard_normal((n, len(wl), 3)), 0.0)))
+    law, t, dt = hertz_mindlin(smoothing=0.0), jnp.asarray(0.013, F64), 2.6e-5
+    want = _wall_forces_all_lanes(law, wl, p, MATS, hist, t, dt)
+    got = jax.jit(lambda p, h: wall_forces(law, wl, p, MATS, h, t, dt))(p, hist)
+    assert int(np.sum(np.abs(np.asarray(want[0])).sum(1) > 0)) > n // 4  # many spheres are loaded
+    for a, b in zip(jax.tree_util.tree_leaves(want), jax.tree_util.tree_leaves(got)):
+        a, b = np.asarray(a), np.asarray(b)
+        assert a.shape == b.shape
+        np.testing.assert_allclose(b, a, rtol=0, atol=1e-12 * max(np.abs(a).max(), 1e-300))
