@@ -11,7 +11,7 @@ with the drum at rest, turn the drum at 110 r/min about +x for 10 000 steps, the
 steps. The figure is particle-steps per second of the timed part (compilation excluded and
 reported separately).
 
-    python -m experiments.bench_drum --n 5000 [--peer] [--json] [--quick] [--out FILE]
+    python -m experiments.bench_drum --n 5000 [--peer [--ranks 1,2]] [--json] [--quick] [--out FILE]
 
 Sanity figures of the timed part: particle-particle contacts per particle (each contact
 counted for both partners, as LIGGGHTS' ``compute contact/atom`` summed / N), the bed's centre
@@ -203,7 +203,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=5000)
     ap.add_argument("--peer", action="store_true", help="also run the case in LIGGGHTS (same invocation)")
-    ap.add_argument("--ranks", type=int, default=1, help="LIGGGHTS MPI ranks")
+    ap.add_argument("--ranks", default="1", help="LIGGGHTS MPI ranks, comma separated (e.g. 1,2): one peer run each")
     ap.add_argument("--quick", action="store_true", help=f"short protocol {QUICK} for smoke tests")
     ap.add_argument("--settle", type=int, default=None, help="override the settle steps")
     ap.add_argument("--spin", type=int, default=None, help="override the spin-up steps")
@@ -214,23 +214,40 @@ def main(argv=None) -> int:
     ap.add_argument("--json", action="store_true", help="print one JSON object only")
     ap.add_argument("--out", default=None, help="also write the JSON here")
     a = ap.parse_args(argv)
+    try:
+        ranks_list = [int(r) for r in str(a.ranks).split(",") if r.strip()]
+    except ValueError:
+        ranks_list = []
+    if not ranks_list or min(ranks_list) < 1:
+        raise SystemExit(f"--ranks: comma-separated MPI rank counts >= 1, got {a.ranks!r}")
     if a.float64:
         jax.config.update("jax_enable_x64", True)
     prot = dict(QUICK if a.quick else PROTOCOL)
     for key in prot:
         if getattr(a, key) is not None:
             prot[key] = getattr(a, key)
-    res = {"host": platform.node(), "cpus": os.cpu_count(), "backend": jax.default_backend(),
+    res = {"host": platform.node(), "cpus": os.cpu_count(), "affinity": len(os.sched_getaffinity(0)),
+           "backend": jax.default_backend(),
            "jax": jax.__version__, "protocol": prot,
            "jaxdem": run_jaxdem(a.n, prot["settle"], prot["spin"], prot["timed"], a.segment,
                                 jnp.float64 if a.float64 else jnp.float32, skin=a.skin, progress=not a.json)}
     if a.peer:
-        try:
-            res["liggghts"] = run_peer(a.n, prot["settle"], prot["spin"], prot["timed"], a.ranks)
+        peers = {}
+        for ranks in ranks_list:
+            try:
+                peers[str(ranks)] = run_peer(a.n, prot["settle"], prot["spin"], prot["timed"], ranks)
+            except (RuntimeError, FileNotFoundError, ImportError) as e:
+                peers[str(ranks)] = {"error": str(e)}
+        res["liggghts_by_ranks"] = peers
+        ok = {r: v for r, v in peers.items() if "particle_steps_per_s" in v}
+        if ok:  # the better of LIGGGHTS' figures is the one to beat
+            best = max(ok, key=lambda r: ok[r]["particle_steps_per_s"])
+            res["liggghts"] = ok[best]
             res["ratio_jaxdem_over_liggghts"] = (res["jaxdem"]["particle_steps_per_s"]
-                                                 / res["liggghts"]["particle_steps_per_s"])
-        except (RuntimeError, FileNotFoundError, ImportError) as e:
-            res["liggghts"] = {"error": str(e)}
+                                                 / ok[best]["particle_steps_per_s"])
+            res["ratio_over"] = f"LIGGGHTS on {best} rank(s), the better of {sorted(ok)}"
+        else:
+            res["liggghts"] = next(iter(peers.values()))
     text = json.dumps(res, indent=None if a.json else 2)
     print(text)
     if a.out:

@@ -4,7 +4,8 @@ Each generated section sits between ``<!-- generated:NAME -->`` and ``<!-- end:N
 rewritten from its JSON file; text outside the markers is left alone (``render``). Sections:
 ``device`` (``device_slice.json``, written by ``experiments.bench_device``; other
 ``device_slice_*.json`` files in the same folder are earlier runs of the same command, kept for
-comparison and listed below it with their file name). CLI: ``python -m experiments.bench_report``.
+comparison and listed below it with their file name); ``drum`` (every ``drum_*.json``, written by
+``experiments.bench_drum --peer``). CLI: ``python -m experiments.bench_report``.
 """
 from __future__ import annotations
 
@@ -62,16 +63,57 @@ def device_section(d: dict, others: dict | None = None) -> str:
     return "\n".join(lines)
 
 
-SECTIONS = {"device": ("device_slice.json", device_section)}
+def _peer(d: dict, ranks: str):
+    v = (d.get("liggghts_by_ranks") or {}).get(ranks)
+    if v is None and ranks == "1" and "liggghts_by_ranks" not in d:  # files written before --ranks took a list
+        v = d.get("liggghts")
+    return v.get("particle_steps_per_s") if isinstance(v, dict) else None
+
+
+def drum_section(files: dict) -> str:
+    """The drum against LIGGGHTS, one row per ``drum_*.json`` (``experiments.bench_drum --peer``)."""
+    lines = ["Case and protocol: `experiments/bench_drum.py` (LIGGGHTS deck in `experiments/peer/`); each row is one "
+             "invocation, LIGGGHTS run in it on 1 and on 2 MPI ranks where the JSON has them.", "",
+             "    python -m experiments.bench_drum --n 5000 --peer --ranks 1,2 --out experiments/results/bench/drum_5000.json",
+             "",
+             "| file | N | protocol (settle/spin/timed) | jaxdem particle-steps/s | cores | LIGGGHTS 1 rank | LIGGGHTS 2 ranks "
+             "| jaxdem / better LIGGGHTS | contacts per particle (jaxdem / LIGGGHTS) | jaxdem compile (s) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for name, d in sorted(files.items(), key=lambda kv: (kv[1]["jaxdem"]["N"], kv[0])):
+        j, pr = d["jaxdem"], d["protocol"]
+        one, two = _peer(d, "1"), _peer(d, "2")
+        best = max([x for x in (one, two) if x], default=None)
+        ratio = _g(j["particle_steps_per_s"] / best, 2) if best else "no peer run"
+        lig = d.get("liggghts") or {}
+        cpp = f"{j['contacts_per_particle']:.2f} / " + (f"{lig['contacts_per_particle']:.2f}"
+                                                        if lig.get("contacts_per_particle") is not None else "n/a")
+        lines.append(f"| {name} | {j['N']} | {pr['settle']} / {pr['spin']} / {pr['timed']} | "
+                     f"{_g(j['particle_steps_per_s'])} | {d.get('affinity', d.get('cpus', 'n/a'))} | "
+                     f"{_g(one) if one else 'not run'} | {_g(two) if two else 'not run'} | {ratio} | {cpp} | "
+                     f"{j['compile_s']:.0f} |")
+    for name, d in sorted(files.items()):
+        if d.get("note"):
+            lines += ["", f"{name}: {d['note']}."]
+    return "\n".join(lines)
+
+
+# name: (main file, renderer of it and its ``<stem>_*.json`` siblings) or (glob, renderer of all matches)
+SECTIONS = {"device": ("device_slice.json", device_section), "drum": ("drum_*.json", drum_section)}
 
 
 def render(doc: str, bench: Path) -> str:
     for name, (fname, fn) in SECTIONS.items():
-        path = bench / fname
-        if not path.exists():
-            continue
-        others = {p.name: json.loads(p.read_text()) for p in sorted(bench.glob(fname.replace(".json", "_*.json")))}
-        body = fn(json.loads(path.read_text()), others)
+        if "*" in fname:
+            files = {p.name: json.loads(p.read_text()) for p in sorted(bench.glob(fname))}
+            if not files:
+                continue
+            body = fn(files)
+        else:
+            path = bench / fname
+            if not path.exists():
+                continue
+            others = {p.name: json.loads(p.read_text()) for p in sorted(bench.glob(fname.replace(".json", "_*.json")))}
+            body = fn(json.loads(path.read_text()), others)
         block = f"<!-- generated:{name} -->\n{body}\n<!-- end:{name} -->"
         pat = re.compile(rf"<!-- generated:{name} -->.*?<!-- end:{name} -->", re.S)
         doc = pat.sub(lambda _: block, doc) if pat.search(doc) else doc.rstrip() + "\n\n" + block + "\n"

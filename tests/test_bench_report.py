@@ -42,3 +42,26 @@ def test_the_history_remap_counts_into_the_rebuild_share_when_measured(tmp_path)
     once = bench_report.render("# B\n", tmp_path)
     assert "the rebuild and its history remap, amortised over 7.0 steps, are 77 % of the step" in once  # 105/7/19.4
     assert "| 7.0 | 92.0 | 13.0 | 3.00 |" in once and "| 7.0 | 132.0 | not measured | 3.00 |" in once
+
+
+def _drum(n, jd, one, two):
+    peers = {}
+    if one:
+        peers["1"] = {"particle_steps_per_s": one, "contacts_per_particle": 2.8}
+    if two:
+        peers["2"] = {"particle_steps_per_s": two, "contacts_per_particle": 2.7}
+    best = max(peers.values(), key=lambda v: v["particle_steps_per_s"]) if peers else {}
+    return {"cpus": 2, "affinity": 2, "protocol": {"settle": 12500, "spin": 10000, "timed": 4000},
+            "jaxdem": {"N": n, "particle_steps_per_s": jd, "contacts_per_particle": 3.14, "compile_s": 26.0},
+            "liggghts_by_ranks": peers, "liggghts": best}
+
+
+def test_drum_rows_compare_with_the_better_liggghts_figure(tmp_path):
+    (tmp_path / "drum_5000.json").write_text(json.dumps(_drum(5000, 8.0e5, 1.4e6, 2.0e6)))
+    (tmp_path / "drum_20000.json").write_text(json.dumps(_drum(20000, 6.0e5, 1.5e6, None)))
+    once = bench_report.render("# B\n", tmp_path)
+    assert ("| drum_5000.json | 5000 | 12500 / 10000 / 4000 | 8e+05 | 2 | 1.4e+06 | 2e+06 | 0.4 | 3.14 / 2.70 | 26 |"
+            in once)  # 8e5 / max(1.4e6, 2e6)
+    assert "| drum_20000.json | 20000 |" in once and "| 1.5e+06 | not run | 0.4 |" in once
+    assert once.index("drum_5000.json |") < once.index("drum_20000.json |")  # by N
+    assert bench_report.render(once, tmp_path) == once
