@@ -30,7 +30,7 @@ def main(argv=None) -> int:
     ap.add_argument("--runs", default="experiments/results/device/runs", help="full-run records (late sieving rates)")
     args = ap.parse_args(argv)
     import numpy as np
-    from jaxdem.device.window import sieving_rate_check, sign_agreement, tracking
+    from jaxdem.device.window import sieving_rate_check, sign_agreement, tracking, window_length_check
     d = Path(args.dir)
     recs = [json.loads(p.read_text()) for p in sorted(d.glob("production_A*.json"))]
     anchor = json.loads((d / "anchor.json").read_text())
@@ -81,6 +81,30 @@ def main(argv=None) -> int:
     L += ["", f"Spearman's rank correlation over the {sv['designs']} designs of the hard G1 with the full runs' k_late: "
           f"{_f(sv['rho_late'])}; with the window's mean k: {_f(sv['rho_window'])} (tracking is rho near -1: G1 falls "
           "as k rises)."]
+    wl = window_length_check([] if model is None else device_report._at_model(runs_all, model))
+    if wl["rows"] and wl["designs"]:
+        n_runs = sum(wl["plans"])
+        counts = list(wl["rows"][0]["rho_n_windows"])
+        L += ["", "### How long, and how many, sieving-rate windows must be (full runs alone)", "",
+              f"Every window [t, t + L] after t0 = {wl['t0_s']:g} s (feed in) of the full runs' 5 ms series gives "
+              "k = ln(M(t) / M(t + L)) / L; Spearman's rho over the "
+              f"{len(wl['designs'])} designs ({n_runs} runs) of the mean hard G1 with: the mean k over all late windows; "
+              "one window per design at a common start (median and 10-90 % range over the starts); n windows per design "
+              "at random starts (median over draws). The surrogate's windows (H = 50 steps, 1.3 ms) are shorter than the "
+              "shortest here.", "",
+              "| L (ms) | all windows | one window, common start | " + " | ".join(f"{n} random windows" for n in counts)
+              + " | single-window CV | share of windows below a tenth of the mean |",
+              "|---|---|---|" + "---|" * len(counts) + "---|---|"]
+        for r in wl["rows"]:
+            spread = [r["rho_n_windows"].get(n) for n in counts]
+            L.append(f"| {1e3 * r['length_s']:g} | {_f(r['rho_many_windows'])} | {_f(r['rho_one_window_median'])} "
+                     f"({_f(r['rho_one_window_p10'])} to {_f(r['rho_one_window_p90'])}) | "
+                     + " | ".join(_f(x["median"]) if x else "n/a" for x in spread)
+                     + f" | {_f(r['cv_single_window'])} | {_f(r['share_below_tenth'])} |")
+        L += ["", "The all-windows rate is nearly G1's own definition (G1 is the remainder M(1 s) over the product), so "
+              "it orders G1 almost by construction; the question is how few windows come near it. A surrogate that "
+              "tracks needs many windows spread over the late bed at each design, each longer than the horizon at "
+              "which this model's gradients stay reliable (section 3), and every design move re-warms them."]
     centre = next((r for r in recs if r["design"] == [110.0, 3.0, 5.0]), None)
     sa = None
     if centre is not None:
@@ -147,7 +171,7 @@ def main(argv=None) -> int:
                   f"{centre['peak_rss_mb']:.0f} MB. Warm-up and snapshots {centre['wall_s']['build_and_snapshots']:.0f} s."]
     text = "\n".join(L) + "\n"
     (d / "production_report.md").write_text(text)
-    (d / "production_summary.json").write_text(json.dumps({"anchor": anchor, "tracking": tr, "sieving_rate": sv, "sign_agreement": sa}, indent=1, allow_nan=False))
+    (d / "production_summary.json").write_text(json.dumps({"anchor": anchor, "tracking": tr, "sieving_rate": sv, "window_length": wl, "sign_agreement": sa}, indent=1, allow_nan=False))
     print(text)
     return 0
 

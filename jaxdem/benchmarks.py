@@ -101,7 +101,9 @@ def drum_section(files: dict) -> str:
 SECTIONS = {"device": ("device_slice.json", device_section), "drum": ("drum_*.json", drum_section)}
 
 
-def render(doc: str, bench: Path) -> str:
+def render(doc: str, bench: Path, append: bool = True) -> str:
+    """``doc`` with each generated section rewritten; a section the doc lacks is appended
+    (``append``) or left out (a doc that carries only some sections, e.g. the README)."""
     for name, (fname, fn) in SECTIONS.items():
         if "*" in fname:
             files = {p.name: json.loads(p.read_text()) for p in sorted(bench.glob(fname))}
@@ -116,5 +118,8 @@ def render(doc: str, bench: Path) -> str:
             body = fn(json.loads(path.read_text()), others)
         block = f"<!-- generated:{name} -->\n{body}\n<!-- end:{name} -->"
         pat = re.compile(rf"<!-- generated:{name} -->.*?<!-- end:{name} -->", re.S)
-        doc = pat.sub(lambda _: block, doc) if pat.search(doc) else doc.rstrip() + "\n\n" + block + "\n"
+        if pat.search(doc):
+            doc = pat.sub(lambda _: block, doc)
+        elif append:
+            doc = doc.rstrip() + "\n\n" + block + "\n"
     return doc

@@ -65,3 +65,12 @@ def test_drum_rows_compare_with_the_better_liggghts_figure(tmp_path):
     assert "| drum_20000.json | 20000 |" in once and "| 1.5e+06 | not run | 0.4 |" in once
     assert once.index("drum_5000.json |") < once.index("drum_20000.json |")  # by N
     assert bench_report.render(once, tmp_path) == once
+
+
+def test_a_doc_that_marks_only_some_sections_gets_only_those(tmp_path):
+    (tmp_path / "device_slice.json").write_text(json.dumps(_bench(19.4, 92.0)))
+    (tmp_path / "drum_5000.json").write_text(json.dumps(_drum(5000, 8.0e5, 1.4e6, 2.0e6)))
+    doc = "# R\n\n<!-- generated:drum -->\nold table\n<!-- end:drum -->\n\ntail\n"
+    out = bench_report.render(doc, tmp_path, append=False)
+    assert "old table" not in out and "| drum_5000.json |" in out and out.endswith("tail\n")
+    assert "generated:device" not in out

@@ -530,3 +530,41 @@ def test_window_production_names_a_missing_anchor_file(tmp_path):
     from experiments import window_production
     with pytest.raises(ConfigError, match="--anchor-file"):
         window_production.main(["--anchor-file", str(tmp_path / "none.json"), "--out", str(tmp_path / "o.json")])
+
+
+def _bursty_run(design, k, g1, rng, period=0.05):
+    """A constructed run whose flesh remainder after the feed falls at mean rate k, but only in
+    one 5 ms step out of every ``period`` (random phase): sieving in bursts."""
+    r = _run(design, k)
+    t = np.asarray(r["series"]["time"])
+    late = t > 0.3
+    every = int(round(period / 0.005))
+    phase = int(rng.integers(every))
+    steps = np.zeros(len(t))
+    on = late & (np.arange(len(t)) % every == phase)
+    steps[on] = k * period  # ln M falls by k period at each burst: mean rate k
+    lnm = np.log(0.04) - np.cumsum(steps)
+    juice = np.asarray(r["series"]["juice_flesh_kg"])
+    juice[late] = 0.2 - np.exp(lnm[late])
+    r["series"]["juice_flesh_kg"] = juice.tolist()
+    r["G1"] = g1
+    return r
+
+
+def test_window_length_check_orders_by_the_mean_rate_and_not_by_one_bursty_window():
+    """Eight designs whose G1 falls as their mean sieving rate rises, sieving in bursts every
+    50 ms: the mean rate over all late windows orders G1 exactly (rho = -1) at every window
+    length; one 5 ms window per design at a common start sees a burst or nothing, so it cannot
+    (|rho| well below 1); a 50 ms window always holds exactly one burst, so it orders them again;
+    a 5 ms window's rate is zero in 9 windows out of 10 (share below a tenth 0.9)."""
+    rng = np.random.default_rng(0)
+    ks = np.linspace(2.0, 9.0, 8)
+    runs = [_bursty_run((70 + 10 * i, 3, 5), k, 10.0 - k, rng) for i, k in enumerate(ks)]
+    out = W.window_length_check(runs, lengths=(0.005, 0.05), t0=0.35, counts=(1, 48), draws=50)
+    r5, r50 = out["rows"]
+    assert r5["rho_many_windows"] == pytest.approx(-1.0) and r50["rho_many_windows"] == pytest.approx(-1.0)
+    assert abs(r5["rho_one_window_median"]) < 0.6
+    assert r50["rho_one_window_median"] == pytest.approx(-1.0)
+    assert r5["share_below_tenth"] == pytest.approx(0.9, abs=0.03)
+    assert r5["rho_n_windows"]["48"]["median"] < r5["rho_n_windows"]["1"]["median"]
+    assert out["hard_G1"] == pytest.approx(sorted(10.0 - ks, reverse=True))

@@ -1030,18 +1030,102 @@ def late_sieving_rate(run: Mapping, t0: float) -> float | None:
     (kg, the product basis' remainder), from ``run["series"]`` (``fed_kg`` times the run's final
     flesh share, ``juice_flesh_kg``). None where t0 is before the feed is 99.9 % in or at the
     run's end, or where nothing is left to sieve."""
+    t, m, i_fed = _remainder(run)
+    i = int(np.searchsorted(t, t0))
+    if i >= len(t) - 1 or i < i_fed:
+        return None
+    m0, m1 = m[i], m[-1]
+    if not (m0 > 0 and m1 > 0):
+        return None
+    return float(np.log(m0 / m1) / (t[-1] - t[i]))
+
+
+def _remainder(run: Mapping):
+    """(t (T,), M (T,)) of a full run: M(t) = flesh fed by t - flesh sieved by t (kg), from
+    ``run["series"]`` (``late_sieving_rate``'s M), and the first index with the feed 99.9 % in."""
     t = np.asarray(run["series"]["time"], float)
     fed = np.asarray(run["series"]["fed_kg"], float)
     juice = np.asarray(run["series"]["juice_flesh_kg"], float)
     fk = run["fed_kg"]
     share = fk["flesh"] / (fk["seed"] + fk["flesh"])
-    i = int(np.searchsorted(t, t0))
-    if i >= len(t) - 1 or fed[i] < 0.999 * fed[-1]:
-        return None
-    m0, m1 = fed[i] * share - juice[i], fed[-1] * share - juice[-1]
-    if not (m0 > 0 and m1 > 0):
-        return None
-    return float(np.log(m0 / m1) / (t[-1] - t[i]))
+    return t, fed * share - juice, int(np.argmax(fed >= 0.999 * fed[-1]))
+
+
+#: window lengths (s) of ``window_length_check``: from the full runs' series spacing (5 ms) up
+WINDOW_LENGTHS = (0.005, 0.01, 0.025, 0.05, 0.1, 0.2)
+
+
+def window_length_check(runs, lengths=WINDOW_LENGTHS, t0: float = 0.45, counts=(1, 3, 12, 48), draws: int = 200,
+                        seed: int = 0) -> dict:
+    """How long a sieving-rate window must be for its rate to order the designs' hard G1 (issue 12
+    section 2), from the full runs alone (no surrogate, no gradient).
+
+    Every window [t, t + L] of the run's series after ``t0`` and after the feed is 99.9 % in gives
+    k = ln(M(t) / M(t + L)) / L (M as in ``late_sieving_rate``). Per length L: Spearman's rank
+    correlation over the designs of the mean hard G1 (key ``G1``, mean over plans) with (a) the
+    mean k over all windows and plans ("many windows"), and (b) one window per design, all at
+    the same start t: the median and the 10th-90th percentile over the start times; beside them
+    the within-run coefficient of variation of single-window k (sd / mean over windows, mean
+    over runs) and the share of windows with k below a tenth of the run's mean (sieving comes in
+    bursts); and (c) for n in ``counts``, n windows per design at start times drawn at random
+    (uniform over that design's windows, ``draws`` draws, numpy seed ``seed``): the median and
+    10th-90th percentile of rho over the draws. Tracking is rho near -1. ``runs``: full-run records of one model
+    (``report._at_model``); designs are grouped by ``report.design_of``."""
+    from scipy.stats import spearmanr
+    from .report import design_of
+    by = {}
+    for r in runs:
+        if r.get("series") and r.get("G1") is not None:
+            by.setdefault(tuple(design_of(r)), []).append(r)
+    designs = sorted(by)
+    g1 = [float(np.mean([r["G1"] for r in by[d]])) for d in designs]
+    rows = []
+    for L in lengths:
+        per_design, cvs, low, singles = [], [], [], []
+        for d in designs:
+            ks_d, starts_d = [], []
+            for r in by[d]:
+                t, m, i_fed = _remainder(r)
+                dt = float(np.median(np.diff(t)))
+                w = max(1, int(round(L / dt)))
+                i0 = max(i_fed, int(np.searchsorted(t, t0)))
+                idx = np.arange(i0, len(t) - w)
+                ok = (m[idx] > 0) & (m[idx + w] > 0)
+                idx = idx[ok]
+                k = np.log(m[idx] / m[idx + w]) / (t[idx + w] - t[idx])
+                if k.size > 1 and k.mean() > 0:
+                    cvs.append(float(k.std(ddof=1) / k.mean()))
+                    low.append(float(np.mean(k < 0.1 * k.mean())))
+                ks_d.append(k)
+                starts_d.append(np.round(t[idx], 6))
+            per_design.append(float(np.mean(np.concatenate(ks_d))) if any(k.size for k in ks_d) else None)
+            # one window per design at each start time: the plans' mean k there
+            singles.append({s: float(np.mean([k[np.flatnonzero(st == s)[0]] for k, st in zip(ks_d, starts_d)
+                                               if np.any(st == s)]))
+                            for s in set(np.concatenate(starts_d).tolist())} if starts_d else {})
+        common = sorted(set.intersection(*[set(x) for x in singles])) if singles and all(singles) else []
+        rhos = [spearmanr([x[s] for x in singles], g1).statistic for s in common]
+        rhos = [v for v in rhos if np.isfinite(v)]
+        ok = [i for i, v in enumerate(per_design) if v is not None]
+        rho_many = (_finite_or_none(spearmanr([per_design[i] for i in ok], [g1[i] for i in ok]).statistic)
+                    if len(ok) >= 3 else None)
+        rng = np.random.default_rng(seed)
+        pools = [np.asarray(list(x.values()), float) for x in singles]  # per design: k at each start
+        spread = {}
+        if all(p.size for p in pools):
+            for n in counts:
+                rr = [spearmanr([rng.choice(p, size=n).mean() for p in pools], g1).statistic for _ in range(draws)]
+                rr = [v for v in rr if np.isfinite(v)]
+                spread[str(n)] = ({"median": float(np.median(rr)), "p10": float(np.percentile(rr, 10)),
+                                   "p90": float(np.percentile(rr, 90))} if rr else None)
+        rows.append({"length_s": L, "rho_many_windows": rho_many, "rho_n_windows": spread,
+                     "rho_one_window_median": float(np.median(rhos)) if rhos else None,
+                     "rho_one_window_p10": float(np.percentile(rhos, 10)) if rhos else None,
+                     "rho_one_window_p90": float(np.percentile(rhos, 90)) if rhos else None,
+                     "start_times": len(common), "cv_single_window": _mean_or_none(cvs),
+                     "share_below_tenth": _mean_or_none(low)})
+    return {"designs": [list(d) for d in designs], "plans": [len(by[d]) for d in designs], "hard_G1": g1,
+            "t0_s": t0, "rows": rows}
 
 
 def _concentration(run, scale):
