@@ -222,7 +222,7 @@ def drift(p: Particles, dt):
 
 
 def update_neighbours(system: System, state: State, p: Particles):
-    """Stage 2: jax-md update; remap pair history to the new slots when the list changed."""
+    """Stage 2: jax-md update; remap pair history to the new slots when the list was rebuilt."""
     nbrs = state.nbrs.update(search_positions(p.pos, p.active, system.lo, system.park))
     # a rebuild, and only a rebuild, moves the reference positions (it runs once some sphere has
     # moved skin / 2); comparing them costs N x 3 per step where comparing the lists cost N x K,
