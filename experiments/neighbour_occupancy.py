@@ -20,7 +20,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from design.optimise import parse_design
 from jaxdem.device import separator as sep_mod
+from jaxdem.device.io import check_run_options
 from jaxdem.neighbours import cell_occupancy
 
 
@@ -30,6 +32,8 @@ def main(argv=None) -> int:
     ap.add_argument("--time", type=float, default=1.0)
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
+    parse_design(a.design, "--design")  # ConfigError naming the option outside the box
+    check_run_options(time=a.time)
     A, B, C = (float(x) for x in a.design.split(","))
     cfg = dataclasses.replace(sep_mod.PRODUCTION, pulp_cohesion=0.0, pulp_drain=0.01068)
     sep = sep_mod.build_separator(cfg, A, B, C, plan=0)

@@ -65,8 +65,6 @@ def device_section(d: dict, others: dict | None = None) -> str:
 
 def _peer(d: dict, ranks: str):
     v = (d.get("liggghts_by_ranks") or {}).get(ranks)
-    if v is None and ranks == "1" and "liggghts_by_ranks" not in d:  # files written before --ranks took a list
-        v = d.get("liggghts")
     return v.get("particle_steps_per_s") if isinstance(v, dict) else None
 
 

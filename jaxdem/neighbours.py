@@ -180,11 +180,11 @@ def rebuild_dense(spec: NeighbourSpec, position, cell_capacity: int, width: int)
     its rank in the row (column ``width`` collects the overflow and is dropped).
     """
     n = position.shape[0]
-    cell_size, per_side, count, mult, shifts = _grid(spec)
+    _, per_side, _, mult, shifts = _grid(spec)
     cutoff_sq = (spec.cutoff + spec.skin) ** 2
     cells, hashes = _cells(spec, position)  # (N, 3), (N,)
     order = jnp.argsort(hashes)  # stable, as jax-md's
-    occupancy = jax.ops.segment_sum(jnp.ones_like(hashes), hashes, count)  # (cells,)
+    occupancy = _occupancy(spec, hashes)  # (cells,)
     start = jnp.cumsum(occupancy) - occupancy
     near = jnp.sum(jnp.mod(cells[:, None, :] + shifts[None], per_side) * mult, axis=2)  # (N, 27)
     c0, cn = start[near][..., None], occupancy[near][..., None]
@@ -253,8 +253,12 @@ def _update_dense(spec: NeighbourSpec, position, nbrs, **kwargs):
 def cell_occupancy(spec: NeighbourSpec, pos, active, lo, park):
     """() int32: the most spheres in one cell of ``spec``'s cell grid (the rebuild's cells,
     ``_grid``), parked slots included as the rebuild sees them. Shapes: pos (N, 3), active (N,)."""
-    _, hashes = _cells(spec, search_positions(pos, active, lo, park))
-    return jnp.max(jax.ops.segment_sum(jnp.ones_like(hashes), hashes, _grid(spec)[2]))
+    return jnp.max(_occupancy(spec, _cells(spec, search_positions(pos, active, lo, park))[1]))
+
+
+def _occupancy(spec: NeighbourSpec, hashes):
+    """(cells,) int32 spheres per cell of ``spec``'s grid, from the (N,) cell hashes."""
+    return jax.ops.segment_sum(jnp.ones_like(hashes), hashes, _grid(spec)[2])
 
 
 def _cells(spec: NeighbourSpec, position):

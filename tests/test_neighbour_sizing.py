@@ -122,3 +122,12 @@ def test_cell_list_capacity_changes_no_force():
     for a, b in ((outs[0].force, outs[1].force), (outs[0].torque, outs[1].torque)):
         a, b = np.asarray(a), np.asarray(b)
         assert np.max(np.abs(a - b)) <= 1e-9 * np.max(np.abs(b))
+
+
+@pytest.mark.parametrize("argv,name", [(["--design", "110,3"], "--design"), (["--design", "200,3,5"], "--design"),
+                                       (["--time", "-1"], "--time")])
+def test_occupancy_probe_names_a_bad_option(argv, name):
+    from experiments import neighbour_occupancy
+    from jaxdem.errors import ConfigError
+    with pytest.raises(ConfigError, match=name):
+        neighbour_occupancy.main(argv)
