@@ -30,7 +30,8 @@ def main(argv=None) -> int:
     ap.add_argument("--runs", default="experiments/results/device/runs", help="full-run records (late sieving rates)")
     args = ap.parse_args(argv)
     import numpy as np
-    from jaxdem.device.window import sieving_rate_check, sign_agreement, tracking, window_length_check
+    from jaxdem.device.window import (replicate_reliability, sieving_rate_check, sign_agreement, tracking,
+                                      window_length_check)
     d = Path(args.dir)
     recs = [json.loads(p.read_text()) for p in sorted(d.glob("production_A*.json"))]
     anchor = json.loads((d / "anchor.json").read_text())
@@ -105,6 +106,32 @@ def main(argv=None) -> int:
               "it orders G1 almost by construction; the question is how few windows come near it. A surrogate that "
               "tracks needs many windows spread over the late bed at each design, each longer than the horizon at "
               "which this model's gradients stay reliable (section 3), and every design move re-warms them."]
+    rel = replicate_reliability([] if model is None else device_report._at_model(runs_all, model))
+    if rel.get("G1"):
+        L += ["", "### How well any surrogate could track: the plans' own agreement", "",
+              "A design's hard outcome from one run is its true value plus the mixture plan's scatter. One-way "
+              "random-effects ANOVA over the designs with 2 or more plans (`design.replicates.reliability`): the share "
+              "of one run's variance that is the design's (ICC), the reliability of a mean over k plans "
+              "(Spearman-Brown) and its square root, the best correlation any surrogate can reach with those means; "
+              "the split-half rho is Spearman's rho of one plan's outcome against another's over the designs.", "",
+              "| outcome | designs | runs | F | p (designs differ) | ICC | k | reliability of a k-plan mean | ceiling | "
+              "split-half rho | sd within (points) | sd between (points) |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        for key in ("G1", "G2"):
+            x = rel.get(key)
+            if x:
+                L.append(f"| {key} | {x['designs']} | {x['runs']} | {_f(x['F'])} | {_g(x['p'])} | {_f(x['icc'])} | "
+                         f"{x['k']} | {_f(x['reliability_of_mean'])} | {_f(x['ceiling'])} | {_f(x['split_half_rho'])} | "
+                         f"{_f(x['sd_within'])} | {_f(x['sd_between'])} |")
+        g1, g2 = rel["G1"], rel.get("G2")
+        verdict = ("do" if g1["p"] is not None and g1["p"] < 0.05 else "do not")
+        L += ["", f"The designs {verdict} differ in G1 beyond the plans' scatter at the 5 % level (p {_g(g1['p'])}); "
+              f"{100 * (1 - g1['icc']):.0f} % of one run's G1 variance over these designs is the plan's. "
+              + ("" if g2 is None else
+                 f"For G2, {100 * (1 - g2['icc']):.0f} % is the plan's (p {_g(g2['p'])}): "
+                 + ("the designs do not differ in G2 beyond the plans' scatter at the 5 % level."
+                    if g2["p"] is None or g2["p"] >= 0.05 else "the designs differ in G2 beyond the plans' scatter."))
+              + " So a tracking rho is judged against the ceiling, not against 1, and any optimiser of this model, "
+              "gradient or not, must average over plans to see the designs' differences at all."]
     centre = next((r for r in recs if r["design"] == [110.0, 3.0, 5.0]), None)
     sa = None
     if centre is not None:
@@ -171,7 +198,7 @@ def main(argv=None) -> int:
                   f"{centre['peak_rss_mb']:.0f} MB. Warm-up and snapshots {centre['wall_s']['build_and_snapshots']:.0f} s."]
     text = "\n".join(L) + "\n"
     (d / "production_report.md").write_text(text)
-    (d / "production_summary.json").write_text(json.dumps({"anchor": anchor, "tracking": tr, "sieving_rate": sv, "window_length": wl, "sign_agreement": sa}, indent=1, allow_nan=False))
+    (d / "production_summary.json").write_text(json.dumps({"anchor": anchor, "tracking": tr, "sieving_rate": sv, "window_length": wl, "replicates": rel, "sign_agreement": sa}, indent=1, allow_nan=False))
     print(text)
     return 0
 

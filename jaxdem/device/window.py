@@ -1128,6 +1128,26 @@ def window_length_check(runs, lengths=WINDOW_LENGTHS, t0: float = 0.45, counts=(
             "t0_s": t0, "rows": rows}
 
 
+def replicate_reliability(runs) -> dict:
+    """How well any surrogate could track the full runs: ``design.replicates.reliability`` of the
+    hard G1 and G2 over the designs that have 2 or more plans (``runs``: full-run records of one
+    model, grouped by ``report.design_of``; plans in plan order), with the ceiling for a mean of
+    ``k`` = the median plans per design. A tracking rho measured against the plan means cannot
+    exceed the ceiling (in Pearson terms) whatever the surrogate; the split-half rho is what a
+    second, independent set of plans reproduces of the designs' ordering."""
+    from design.replicates import reliability
+    from .report import design_of
+    by = {}
+    for r in runs:
+        if r.get("G1") is not None and r.get("G2") is not None:
+            by.setdefault(tuple(design_of(r)), []).append(r)
+    out = {}
+    for key in ("G1", "G2"):
+        groups = [[r[key] for r in sorted(v, key=lambda r: r["design"]["plan"])] for v in by.values() if len(v) >= 2]
+        out[key] = reliability(groups) if len(groups) >= 2 else None
+    return out
+
+
 def _concentration(run, scale):
     """``outcomes.g2_concentration`` of a full run at F0 = ``scale``; None without either."""
     from . import calibration as cal_mod
