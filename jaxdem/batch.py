@@ -120,7 +120,7 @@ def drive(systems: System, states: State, n_steps: int, segment: int = 200, step
             if not overflow.any():
                 break
             members = unstack(states, size)
-            grown = [reallocate(members_sys[b], m, extra_capacity=8 * 2 ** attempt) if overflow[b] else m
+            grown = [reallocate(members_sys[b], m, extra_capacity=8 * 2 ** attempt, grow_only=True) if overflow[b] else m
                      for b, m in enumerate(members)]
             states = stack(grown)
         else:

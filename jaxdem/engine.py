@@ -298,10 +298,16 @@ def _segment(system: System, state: State, n: int, step_fn=step, observe=None):
 _remap_history_jit = jax.jit(remap_history)
 
 
-def reallocate(system: System, state: State, extra_capacity: int = 0) -> State:
-    """A new, larger neighbour list for ``state`` with the pair history moved onto it."""
+def reallocate(system: System, state: State, extra_capacity: int = 0, grow_only: bool = False) -> State:
+    """A new neighbour list for ``state`` sized from its positions (+ ``extra_capacity``), with
+    the pair history moved onto it. ``grow_only``: neither the list width nor the cell capacity
+    falls below the current list's (an overflow of one must not shrink the other: sized afresh
+    from a loose moment, the other would overflow again later, each time a recompilation)."""
     p = state.particles
-    nbrs = system.allocate(search_positions(p.pos, p.active, system.lo, system.park), extra_capacity=extra_capacity)
+    keep = ({"min_width": int(state.nbrs.idx.shape[1]), "min_cell_capacity": int(state.nbrs.cell_list_capacity or 0)}
+            if grow_only else {})
+    nbrs = system.allocate(search_positions(p.pos, p.active, system.lo, system.park), extra_capacity=extra_capacity,
+                           **keep)
     hist = _remap_history_jit(state.nbrs.idx, nbrs.idx, state.pair_hist)
     return replace(state, nbrs=nbrs, pair_hist=hist)
 
@@ -319,9 +325,17 @@ def check(state: State) -> None:
                               f"(engine.reallocate) with more capacity and re-run")
 
 
+def overflow_kind(nbrs) -> str:
+    """Which buffer of a neighbour list overflowed: "row" (list width), "cell" (cell capacity),
+    "row+cell", or "" for none (jax-md's error bits, set by ``neighbours.rebuild_dense``)."""
+    code = int(nbrs.error.code)
+    bits = ((partition.PEC.NEIGHBOR_LIST_OVERFLOW, "row"), (partition.PEC.CELL_LIST_OVERFLOW, "cell"))
+    return "+".join(name for bit, name in bits if code & int(bit))
+
+
 def drive(system: System, state: State, n_steps: int, segment: int = 200, callback: Callable | None = None,
           step_fn: Callable = step, max_retries: int = 8, observe: Callable | None = None,
-          host_check: Callable | None = None):
+          host_check: Callable | None = None, on_reallocate: Callable | None = None):
     """The host driver (the one loop every long forward run goes through): advance ``n_steps``
     segment by segment, re-running any segment whose neighbour list overflowed with a larger one;
     ``check`` (non-finite values, escaped particles) and ``host_check(state)`` (a module's own
@@ -329,7 +343,10 @@ def drive(system: System, state: State, n_steps: int, segment: int = 200, callba
 
     ``observe(system, state) -> dict`` is recorded every step; returns ``(state, series)`` with
     ``series`` the observations concatenated per key (numpy, (n_steps, ...)), ``{}`` without
-    ``observe``. ``callback(state, steps_done)`` runs after each accepted segment."""
+    ``observe``. ``callback(state, steps_done)`` runs after each accepted segment.
+    A reallocation never shrinks the list or the cell list (``reallocate(grow_only=True)``);
+    ``on_reallocate(event)`` receives ``{"step", "kind" (``overflow_kind``), "width": [before,
+    after], "cell_capacity": [before, after]}`` for each one (each costs a recompilation)."""
     done = 0
     series: dict = {}
     while done < n_steps:
@@ -340,7 +357,12 @@ def drive(system: System, state: State, n_steps: int, segment: int = 200, callba
             if not (int(new.error) & errors.NEIGHBOUR_OVERFLOW):
                 break
             extra = max(8, 2 * extra)
-            state = reallocate(system, state, extra_capacity=extra)
+            before = (int(state.nbrs.idx.shape[1]), int(state.nbrs.cell_list_capacity or 0))
+            event = {"step": int(new.error_step), "kind": overflow_kind(new.nbrs)}
+            state = reallocate(system, state, extra_capacity=extra, grow_only=True)
+            if on_reallocate is not None:
+                on_reallocate({**event, "width": [before[0], int(state.nbrs.idx.shape[1])],
+                               "cell_capacity": [before[1], int(state.nbrs.cell_list_capacity or 0)]})
         else:
             raise SimulationError(f"neighbour list still overflows after {max_retries} reallocations")
         check(new)

@@ -50,7 +50,10 @@ class NeighbourSpec:
         return np.asarray(self.hi, float) - np.asarray(self.lo, float)
 
     def allocator(self):
-        """``allocate(positions, extra_capacity=0) -> NeighborList`` (host side).
+        """``allocate(positions, extra_capacity=0, min_width=0, min_cell_capacity=0) -> NeighborList``
+        (host side): sized from ``positions`` (jax-md: occupancy x ``capacity_multiplier`` +
+        extra), then widened to at least ``min_width`` slots per row and ``min_cell_capacity``
+        per cell (a reallocation after an overflow keeps what the list already had).
 
         Memoised per spec, and the cell-list functions that jax-md creates afresh at every
         allocation are swapped for one memoised copy (their behaviour depends on the spec only):
@@ -121,13 +124,18 @@ def _allocator(spec: NeighbourSpec):
 
     update = functools.partial(_update_dense, spec)
 
-    def allocate(positions, extra_capacity: int = 0):
+    def allocate(positions, extra_capacity: int = 0, min_width: int = 0, min_cell_capacity: int = 0):
         nbrs = fns.allocate(positions, extra_capacity=extra_capacity)
+        if nbrs.idx.shape[1] < min_width:
+            nbrs = fns.allocate(positions, extra_capacity=extra_capacity + min_width - nbrs.idx.shape[1])
         if nbrs.cell_list_fn is not None:
             # jax-md adds the same extra to the cell list's capacity as to the list width; every
             # rebuild costs N x 27 x cell capacity, so the cell list grows by a quarter of it only
             # (it is sized from the same positions, so it holds them; an overflow reallocates again)
-            cells = cell_fns.allocate(positions, extra_capacity=int(extra_capacity) // 4)
+            extra_cells = int(extra_capacity) // 4
+            cells = cell_fns.allocate(positions, extra_capacity=extra_cells)
+            if cells.cell_capacity < min_cell_capacity:
+                cells = cell_fns.allocate(positions, extra_capacity=extra_cells + min_cell_capacity - cells.cell_capacity)
             nbrs = nbrs.set(cell_list_fn=cell_fns, cell_list_capacity=cells.cell_capacity, update_fn=update)
         return nbrs
 

@@ -232,3 +232,58 @@ def test_row_prefix_counts_is_cumsum():
         c = np.cumsum(np.asarray(x, np.int64), axis=-1)
         np.testing.assert_array_equal(np.asarray(row_prefix_counts(xj, inclusive=True)), c)
         np.testing.assert_array_equal(np.asarray(row_prefix_counts(xj)), c - np.asarray(x, np.int64))
+
+
+# ---------------------------------------------------------------- reallocation: which buffer, never smaller
+
+def _loose_and_cluster():
+    """The 4x4x4 lattice 2.6 R apart (no sphere has a partner within cutoff + skin = 2.5 R) and
+    the same spheres with 16 of them gathered at sphere 0's place (0.02 R apart: one cell, above
+    its capacity of 12, and 15 partners each)."""
+    p, mats = collapsing_lattice()
+    pos = np.asarray(p.pos).copy()
+    k = np.arange(16)
+    pos[:16] = pos[0] + 0.02 * R * np.stack([k % 2, (k // 2) % 2, k // 4], 1)
+    return p, mats, pos
+
+
+def test_overflow_kind_names_the_buffer_that_overflowed():
+    from jaxdem.engine import overflow_kind
+    p, mats, pos = _loose_and_cluster()
+    system, state = jaxdem.build(p, mats, DT, gravity=(0, 0, 0), skin=0.5 * R)
+    q = jnp.asarray(np.asarray(p.pos))
+    wide_rows = system.allocate(q, min_width=40)
+    big_cells = system.allocate(q, min_cell_capacity=20)
+    assert system.allocate(q).cell_list_capacity < 16
+    assert wide_rows.idx.shape[1] >= 40 and big_cells.cell_list_capacity >= 20
+    assert overflow_kind(wide_rows.update(jnp.asarray(pos))) == "cell"
+    assert overflow_kind(big_cells.update(jnp.asarray(pos))) == "row"
+    assert overflow_kind(system.allocate(q).update(jnp.asarray(pos))) == "row+cell"
+    assert overflow_kind(system.allocate(jnp.asarray(pos)).update(jnp.asarray(pos))) == ""
+
+
+def test_driver_reports_each_reallocation_and_never_shrinks_a_buffer():
+    p, mats = collapsing_lattice()
+    system, state = jaxdem.build(p, mats, DT, gravity=(0, 0, 0), skin=0.5 * R)
+    events = []
+    final, _ = jaxdem.drive(system, state, 300, segment=100, on_reallocate=events.append)
+    assert events, "the collapsing lattice overflows its first list"
+    for e in events:
+        assert e["kind"] in ("row", "cell", "row+cell") and 0 <= e["step"] < 300
+        (w0, w1), (c0, c1) = e["width"], e["cell_capacity"]
+        assert w1 >= w0 and c1 >= c0
+        assert ("row" not in e["kind"] or w1 > w0) and ("cell" not in e["kind"] or c1 > c0)
+    assert final.nbrs.idx.shape[1] == events[-1]["width"][1]
+
+
+def test_reallocate_grow_only_keeps_both_buffers():
+    from jaxdem.engine import reallocate
+    from jaxdem.pytree import replace
+    p, mats = collapsing_lattice()
+    system, state = jaxdem.build(p, mats, DT, gravity=(0, 0, 0), skin=0.5 * R)
+    wide = replace(state, nbrs=system.allocate(jnp.asarray(np.asarray(p.pos)), min_width=40, min_cell_capacity=20))
+    wide = replace(wide, pair_hist=ContactHistory.zeros(wide.nbrs.idx.shape, F64))
+    fresh = reallocate(system, wide, extra_capacity=8)
+    kept = reallocate(system, wide, extra_capacity=8, grow_only=True)
+    assert fresh.nbrs.idx.shape[1] < 40 and fresh.nbrs.cell_list_capacity < 20  # sized afresh: smaller
+    assert kept.nbrs.idx.shape[1] == 40 and kept.nbrs.cell_list_capacity == 20

@@ -150,7 +150,8 @@ def run_case(case: Case, config: SeparatorConfig | None = None, out: str | Path 
             bar.update(done - last[0])
         last[0] = done
 
-    state, series = run(sep, machine_time=t_run, segment=seg, callback=on_segment)
+    reallocations: list = []
+    state, series = run(sep, machine_time=t_run, segment=seg, callback=on_segment, on_reallocate=reallocations.append)
     jax.block_until_ready(state.particles.pos)
     wall = _time.perf_counter() - t0
     if bar is not None:
@@ -165,6 +166,9 @@ def run_case(case: Case, config: SeparatorConfig | None = None, out: str | Path 
                           "particle_steps_per_s": sps * n,
                           "neighbour_width": {"built": int(sep.state.nbrs.idx.shape[1]),
                                               "final": int(state.nbrs.idx.shape[1])},
+                          "cell_capacity": {"built": int(sep.state.nbrs.cell_list_capacity or 0),
+                                            "final": int(state.nbrs.cell_list_capacity or 0)},
+                          "reallocations": reallocations,
                           "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
                           "device": str(jax.devices()[0])}
     design = {"speed_rpm": case.speed, "gap_mm": case.gap, "angle_deg": case.angle, "plan": case.plan,

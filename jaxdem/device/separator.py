@@ -689,16 +689,17 @@ def whole_segment_steps(machine_time: float, dt: float, segment: int) -> int:
 
 
 def run(sep: Separator, machine_time: float | None = None, segment: int = 200, callback=None, state: State | None = None,
-        max_retries: int = 6):
+        max_retries: int = 6, on_reallocate=None):
     """Advance the device for ``machine_time`` s (default the config's; rounded up to whole
     segments, i.e. by less than ``segment`` steps). Returns
     ``(state, series)``: ``series`` maps each ``diagnostics`` key to a per-step numpy array.
     Re-runs a segment with a larger neighbour list on overflow; raises SimulationError naming the
     step and the particle for a lost (escaped) or non-finite particle, or on a mass-balance break.
-    ``callback(state, steps_done)`` runs after each accepted segment (progress bars, snapshots)."""
+    ``callback(state, steps_done)`` runs after each accepted segment (progress bars, snapshots);
+    ``on_reallocate(event)`` after each neighbour reallocation (``engine.drive``)."""
     from ..engine import drive
     state = sep.state if state is None else state
     t = sep.config.machine_time if machine_time is None else float(machine_time)
     n_steps = whole_segment_steps(t, float(sep.system.dt), segment)
     return drive(sep.system, state, n_steps, segment, callback, sep.step, max_retries, observe=diagnostics,
-                 host_check=partial(check_balance, sep.system))
+                 host_check=partial(check_balance, sep.system), on_reallocate=on_reallocate)
