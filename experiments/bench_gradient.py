@@ -3,13 +3,15 @@
 Case: the drum of ``bench_drum`` (seed material, Hertz-Mindlin + rolling friction, dt 2e-5 s),
 ~1 000 spheres in a 14 mm long drum, filled and settled at rest (``--settle`` steps, not
 differentiated), then the drum turns at ``rpm`` from the first differentiated step. Outcome: the bed's centre-of-mass height after ``steps`` steps. Gradient
-with respect to the drum speed omega (all three walls) and the particle friction mu, by
-``jax.value_and_grad`` through ``jaxdem.rollout`` with and without ``jax.checkpoint`` per segment.
+with respect to three parameters, the drum speed omega (all three walls), the particle friction mu
+and the restitution e (every pair), as the device's three design leaves are: forward mode
+(``jax.jacfwd``, 3 tangents carried with the state, nothing stored) and reverse mode
+(``jax.value_and_grad`` through ``jaxdem.rollout``, with and without ``jax.checkpoint`` per segment).
 
-Reported: wall seconds of the compiled forward run and of the compiled value-and-gradient (each
-the best of ``--repeats``), their ratio, compile times, XLA's buffer sizes of each compiled
+Reported: wall seconds of the compiled forward run and of each compiled gradient (each
+the best of ``--repeats``), their ratio to the forward run, compile times, XLA's buffer sizes of each compiled
 program (``memory_analysis``: temporaries = the peak working set of the tape), the host peak RSS,
-and a central finite difference of the outcome in omega for comparison with the gradient.
+and central finite differences of the outcome in each parameter (1 % steps) for comparison.
 
     python -m experiments.bench_gradient [--n 1000] [--steps 400] [--segment 50] [--json]
 """
@@ -33,6 +35,10 @@ from experiments.bench_drum import RPM, make_case
 from jaxdem.pytree import replace
 
 
+#: the differentiated parameters, in the order of ``theta``
+PARAMETERS = ("omega (rad/s)", "friction mu", "restitution e")
+
+
 def setup(n: int, rpm: float, dtype, settle: int):
     """The drum case, settled at rest for ``settle`` steps (forward only, not differentiated)."""
     system, state = make_case(n, dtype, length=0.014)
@@ -40,15 +46,18 @@ def setup(n: int, rpm: float, dtype, settle: int):
         state = jaxdem.run(system, state, settle, segment=min(settle, 500))
     omega = jnp.asarray(rpm * 2.0 * np.pi / 60.0, dtype)
     mu = jnp.asarray(system.materials.friction[0, 0], dtype)
-    return system, state, omega, mu
+    e = jnp.asarray(system.materials.restitution[0, 0], dtype)
+    return system, state, jnp.stack([omega, mu, e])
 
 
 def outcome_fn(system, state, steps: int, segment: int, checkpoint: bool):
-    """(omega, mu) -> centre-of-mass height of the active particles after ``steps`` steps."""
+    """theta = (omega, mu, e) (3,) -> centre-of-mass height of the active particles after ``steps`` steps."""
 
-    def outcome(omega, mu):
+    def outcome(theta):
+        omega, mu, e = theta[0], theta[1], theta[2]
         walls = tuple(replace(w, motion=replace(w.motion, omega=omega)) for w in system.walls)
-        mats = replace(system.materials, friction=jnp.full_like(system.materials.friction, mu))
+        mats = replace(system.materials, friction=jnp.full_like(system.materials.friction, mu),
+                       restitution=jnp.full_like(system.materials.restitution, e))
         sys_ = replace(system, walls=walls, materials=mats, pair_law=system.pair_law)
         final, _ = jaxdem.rollout(sys_, state, steps, segment=segment, checkpoint=checkpoint)
         p = final.particles
@@ -95,31 +104,38 @@ def main(argv=None) -> int:
     if a.float64:
         jax.config.update("jax_enable_x64", True)
     dtype = jnp.float64 if a.float64 else jnp.float32
-    system, state, omega, mu = setup(a.n, a.rpm, dtype, a.settle)
+    system, state, theta = setup(a.n, a.rpm, dtype, a.settle)
     res = {"host": platform.node(), "cpus": os.cpu_count(), "backend": jax.default_backend(), "jax": jax.__version__,
            "N": int(np.asarray(state.particles.active).sum()), "steps": a.steps, "segment": a.segment,
            "dtype": jnp.dtype(dtype).name, "rpm": a.rpm, "settle_steps": a.settle,
-           "contacts_per_particle_at_start": 2.0 * int(state.n_contacts) / int(np.asarray(state.particles.active).sum()), "outcome": "centre-of-mass height (m)"}
+           "contacts_per_particle_at_start": 2.0 * int(state.n_contacts) / int(np.asarray(state.particles.active).sum()),
+           "outcome": "centre-of-mass height (m)", "parameters": list(PARAMETERS)}
 
     fwd = jax.jit(outcome_fn(system, state, a.steps, a.segment, checkpoint=False))
-    z, t_fwd, c_fwd, m_fwd = timed(fwd, (omega, mu), a.repeats)
+    z, t_fwd, c_fwd, m_fwd = timed(fwd, (theta,), a.repeats)
     res["forward"] = {"value": float(z), "seconds": t_fwd, "compile_s": c_fwd, "memory": m_fwd}
 
+    # forward mode: one pass carrying 3 tangents (jacfwd vmaps the jvp over the basis)
+    jf = jax.jit(jax.jacfwd(outcome_fn(system, state, a.steps, a.segment, checkpoint=False)))
+    g, t_g, c_g, m_g = timed(jf, (theta,), a.repeats)
+    res["grad_forward_mode"] = {"grad": [float(v) for v in g], "tangents": 3, "seconds": t_g, "compile_s": c_g,
+                                "ratio_to_forward": t_g / t_fwd, "memory": m_g}
     for name, ckpt in (("grad_checkpointed", True), ("grad_plain", False)):
         if name == "grad_plain" and a.no_plain:
             continue
-        g = jax.jit(jax.value_and_grad(outcome_fn(system, state, a.steps, a.segment, checkpoint=ckpt), argnums=(0, 1)))
-        (v, (d_omega, d_mu)), t_g, c_g, m_g = timed(g, (omega, mu), a.repeats)
-        res[name] = {"value": float(v), "d_omega": float(d_omega), "d_mu": float(d_mu), "seconds": t_g,
+        vg = jax.jit(jax.value_and_grad(outcome_fn(system, state, a.steps, a.segment, checkpoint=ckpt)))
+        (v, g), t_g, c_g, m_g = timed(vg, (theta,), a.repeats)
+        res[name] = {"value": float(v), "grad": [float(x) for x in g], "seconds": t_g,
                      "compile_s": c_g, "ratio_to_forward": t_g / t_fwd, "memory": m_g}
 
-    # central finite difference in omega (1 % step) through the compiled forward run
-    h = 0.01 * float(omega)
-    zp = float(fwd(omega + h, mu))
-    zm = float(fwd(omega - h, mu))
-    res["finite_difference_d_omega"] = (zp - zm) / (2 * h)
-    hm = 0.01 * float(mu)
-    res["finite_difference_d_mu"] = (float(fwd(omega, mu + hm)) - float(fwd(omega, mu - hm))) / (2 * hm)
+    # central finite differences (1 % of each parameter) through the compiled forward run
+    fd = []
+    for i in range(3):
+        h = 0.01 * float(theta[i])
+        dp = theta.at[i].add(h)
+        dm = theta.at[i].add(-h)
+        fd.append((float(fwd(dp)) - float(fwd(dm))) / (2 * h))
+    res["finite_difference"] = fd
     res["host_peak_rss_MiB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     text = json.dumps(res, indent=None if a.json else 2)
     print(text)

@@ -5,13 +5,16 @@ rewritten from its JSON file; text outside the markers is left alone (``render``
 ``device`` (``device_slice.json``, written by ``experiments.bench_device``; other
 ``device_slice_*.json`` files in the same folder are earlier runs of the same command, kept for
 comparison and listed below it with their file name); ``drum`` (every ``drum_*.json``, written by
-``experiments.bench_drum --peer``). CLI: ``python -m experiments.bench_report``.
+``experiments.bench_drum --peer``, with the time per particle-step across N); ``gradient`` (every
+``gradient_*.json``, written by ``experiments.bench_gradient``). CLI: ``python -m experiments.bench_report``.
 """
 from __future__ import annotations
 
 import json
 import re
 from pathlib import Path
+
+import numpy as np
 
 
 def _g(v, digits=3) -> str:
@@ -89,14 +92,62 @@ def drum_section(files: dict) -> str:
                      f"{_g(j['particle_steps_per_s'])} | {d.get('affinity', d.get('cpus', 'n/a'))} | "
                      f"{_g(one) if one else 'not run'} | {_g(two) if two else 'not run'} | {ratio} | {cpp} | "
                      f"{j['compile_s']:.0f} |")
+    per = {d["jaxdem"]["N"]: 1e9 / d["jaxdem"]["particle_steps_per_s"] for d in files.values()}
+    if len(per) > 1:
+        lo, hi = min(per.values()), max(per.values())
+        lines += ["", "jaxdem's time per particle-step: " + ", ".join(f"{per[n]:.0f} ns at N = {n}" for n in sorted(per))
+                  + f"; the largest is {100 * (hi / lo - 1):.0f} % above the smallest (issue 13's O(N) goal: within 30 %)."]
     for name, d in sorted(files.items()):
         if d.get("note"):
             lines += ["", f"{name}: {d['note']}."]
     return "\n".join(lines)
 
 
+def _rel(a, b):
+    """|a - b| / max(|a|, |b|) in norm (None without both)."""
+    if a is None or b is None:
+        return None
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    den = max(np.linalg.norm(a), np.linalg.norm(b))
+    return float(np.linalg.norm(a - b) / den) if den > 0 else 0.0
+
+
+GRADIENT_MODES = (("grad_forward_mode", "forward mode (3 tangents)"), ("grad_checkpointed", "checkpointed reverse"),
+                  ("grad_plain", "plain reverse"))
+
+
+def gradient_section(files: dict) -> str:
+    """Gradient cost over the forward run, one row per mode and ``gradient_*.json``
+    (``experiments.bench_gradient``): seconds, ratio, XLA temporaries, and the gradient's
+    relative difference in norm from central finite differences and from the forward mode."""
+    lines = ["Case: `experiments/bench_gradient.py` (the drum of bench_drum, settled, then turning; outcome the bed's "
+             "centre-of-mass height; gradient in the drum speed, the friction and the restitution).", "",
+             "    python -m experiments.bench_gradient --out experiments/results/bench/gradient_float32.json",
+             "    python -m experiments.bench_gradient --float64 --out experiments/results/bench/gradient_float64.json",
+             "",
+             "| file | dtype | N | steps (segment) | mode | seconds | x forward | XLA temporaries (MB) | "
+             "rel. difference from FD | from forward mode |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for name, d in sorted(files.items()):
+        f = d["forward"]
+        head = f"| {name} | {d['dtype']} | {d['N']} | {d['steps']} ({d['segment']}) |"
+        mem = (f.get("memory") or {}).get("temp_size_in_bytes")
+        lines.append(f"{head} forward | {f['seconds']:.2f} | 1 | {_g(mem / 1e6 if mem is not None else None)} | | |")
+        ref = (d.get("grad_forward_mode") or {}).get("grad")
+        for key, label in GRADIENT_MODES:
+            g = d.get(key)
+            if not g:
+                continue
+            mem = (g.get("memory") or {}).get("temp_size_in_bytes")
+            vs_fwd = "" if key == "grad_forward_mode" else _g(_rel(g.get("grad"), ref), 2)
+            lines.append(f"{head} {label} | {g['seconds']:.2f} | {g['ratio_to_forward']:.2f} | "
+                         f"{_g(mem / 1e6 if mem is not None else None)} | {_g(_rel(g.get('grad'), d.get('finite_difference')), 2)} | "
+                         f"{vs_fwd} |")
+    return "\n".join(lines)
+
+
 # name: (main file, renderer of it and its ``<stem>_*.json`` siblings) or (glob, renderer of all matches)
-SECTIONS = {"device": ("device_slice.json", device_section), "drum": ("drum_*.json", drum_section)}
+SECTIONS = {"device": ("device_slice.json", device_section), "drum": ("drum_*.json", drum_section),
+            "gradient": ("gradient_*.json", gradient_section)}
 
 
 def render(doc: str, bench: Path, append: bool = True) -> str:

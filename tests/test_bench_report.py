@@ -74,3 +74,26 @@ def test_a_doc_that_marks_only_some_sections_gets_only_those(tmp_path):
     out = bench_report.render(doc, tmp_path, append=False)
     assert "old table" not in out and "| drum_5000.json |" in out and out.endswith("tail\n")
     assert "generated:device" not in out
+
+
+def test_drum_time_per_particle_step_spread_across_n(tmp_path):
+    from jaxdem.benchmarks import drum_section
+    out = drum_section({"drum_5000.json": _drum(5000, 8.0e5, 1.4e6, 2.0e6),
+                        "drum_20000.json": _drum(20000, 6.4e5, 1.5e6, None)})
+    # 1e9 / 8e5 = 1250 ns, 1e9 / 6.4e5 = 1562.5 ns: 25 % above
+    assert "1250 ns at N = 5000, 1562 ns at N = 20000; the largest is 25 % above the smallest" in out
+
+
+def test_gradient_rows_give_cost_memory_and_agreement(tmp_path):
+    from jaxdem.benchmarks import gradient_section
+    mem = lambda b: {"temp_size_in_bytes": b}
+    d = {"dtype": "float64", "N": 1000, "steps": 400, "segment": 50,
+         "forward": {"seconds": 2.0, "memory": mem(5e6)},
+         "grad_forward_mode": {"grad": [3.0, 4.0, 0.0], "seconds": 6.0, "ratio_to_forward": 3.0, "memory": mem(2e7)},
+         "grad_checkpointed": {"grad": [3.0, 4.0, 0.5], "seconds": 16.0, "ratio_to_forward": 8.0, "memory": mem(1e9)},
+         "finite_difference": [3.0, 4.0, 0.0]}
+    out = gradient_section({"gradient_float64.json": d})
+    assert "| gradient_float64.json | float64 | 1000 | 400 (50) | forward | 2.00 | 1 | 5 | | |" in out
+    assert "| forward mode (3 tangents) | 6.00 | 3.00 | 20 | 0 |  |" in out
+    assert "| checkpointed reverse | 16.00 | 8.00 | 1e+03 | 0.1 | 0.1 |" in out  # 0.5 / 5
+    assert "plain reverse" not in out  # not in the JSON: no row
