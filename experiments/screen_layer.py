@@ -5,7 +5,9 @@
 
 Each run file is written by ``experiments.separator --out RUN.h5 --snapshot-every 0.05``; the
 JSON holds, per run and snapshot, the flesh and seed spheres within 0.5 mm of the screen, the
-flesh among them over a hole, and the flesh in radial bands and the seed bed's depth (``jaxdem.device.io.screen_layer``);
+flesh among them over a hole, and the flesh in radial bands and the seed bed's depth (``jaxdem.device.io.screen_layer``), and where each
+kind lies about the axis: depth percentiles, share above the axis, tangential speed
+(``jaxdem.device.io.bed_distribution``, key ``bed``);
 ``--merge`` keeps the runs already in the file.
 """
 from __future__ import annotations
@@ -26,8 +28,11 @@ def main(argv=None) -> int:
     ap.add_argument("--merge", action="store_true", help="keep the other runs already in --out")
     a = ap.parse_args(argv)
     dims = CONFIGS[a.config].dims
-    doc = {Path(p).stem: {"config": a.config, "snapshots": [dio.screen_layer(s, dims) for s in dio.read_snapshots(p)]}
-           for p in a.runs}
+    doc = {}
+    for p in a.runs:
+        snaps = dio.read_snapshots(p)
+        doc[Path(p).stem] = {"config": a.config, "snapshots": [dio.screen_layer(s, dims) for s in snaps],
+                             "bed": [dio.bed_distribution(s, dims) for s in snaps]}
     if a.merge and a.out and Path(a.out).exists():
         doc = {**json.loads(Path(a.out).read_text()), **doc}
     text = json.dumps(doc, indent=1, allow_nan=False)

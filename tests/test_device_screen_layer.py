@@ -45,3 +45,26 @@ def test_seed_bed_depth_is_the_percentile_of_the_seed_centres_depth():
     assert abs(c["seed_depth_p50_mm"] - 5.5) < 1e-9 and abs(c["seed_depth_p90_mm"] - 9.1) < 1e-9
     none = dio.screen_layer(dict(snap, kind=np.ones(10, int)), DIMS)
     assert none["seed_depth_p50_mm"] is None and none["seed_depth_p90_mm"] is None
+
+
+def test_bed_distribution_of_constructed_spheres():
+    # flesh: 4 spheres 2, 4, 6, 8 mm inside the screen, two above the axis, turning at
+    # v_t = +1, +1, +3, -1 m/s; one seed sphere below the axis at rest
+    depths, thetas, vts = [2e-3, 4e-3, 6e-3, 8e-3], [0.5, 2.0, -0.5, -2.0], [1.0, 1.0, 3.0, -1.0]
+    pos, vel = [], []
+    for d, th, vt in zip(depths, thetas, vts):
+        pos.append(_at(0.01, th, 0.0, d))
+        vel.append([0.2, -vt * math.sin(th), vt * math.cos(th)])  # +theta about +x, plus axial drift
+    pos.append(_at(0.01, -1.5, 0.0, 0.03))
+    vel.append([0.0, 0.0, 0.0])
+    snap = {"time": 0.7, "pos": np.array(pos), "velocity": np.array(vel), "kind": np.array([1, 1, 1, 1, 0])}
+    b = dio.bed_distribution(snap, DIMS)
+    f, s = b["flesh"], b["seed"]
+    assert b["time_s"] == 0.7 and f["count"] == 4 and s["count"] == 1
+    assert abs(f["depth_p50_mm"] - 5.0) < 1e-9 and abs(f["depth_p10_mm"] - 2.6) < 1e-9
+    assert abs(f["depth_p90_mm"] - 7.4) < 1e-9
+    assert f["above_axis_share"] == 0.5 and s["above_axis_share"] == 0.0
+    assert abs(f["tangential_speed_p50_m_s"] - 1.0) < 1e-12 and abs(s["tangential_speed_p50_m_s"]) < 1e-15
+    assert abs(s["depth_p50_mm"] - 30.0) < 1e-9
+    empty = dio.bed_distribution(dict(snap, kind=np.ones(5, int)), DIMS)["seed"]
+    assert empty["count"] == 0 and empty["depth_p50_mm"] is None and empty["tangential_speed_p50_m_s"] is None

@@ -58,6 +58,29 @@ def screen_layer(snap: dict, dims, within: float = 0.5e-3) -> dict:
                for q in (50, 90)}}
 
 
+def bed_distribution(snap: dict, dims) -> dict:
+    """Where each kind of sphere is in one snapshot, about the drum axis (x): per kind ("flesh",
+    "seed"), the count, the depth of the centres inside the screen (R_s - rho, mm: 10th, 50th,
+    90th percentile), the share above the axis (z > 0: carried over the top against gravity,
+    which is -z), and the median tangential speed (m/s, positive along +theta about +x,
+    theta = atan2(z, y)). Shapes: pos, velocity (n, 3), kind (n,) (0 seed, 1 flesh). Percentiles
+    and speeds are None for a kind with no sphere."""
+    pos, kind = np.asarray(snap["pos"]), np.asarray(snap["kind"])
+    vel = np.asarray(snap["velocity"])
+    rho = np.hypot(pos[:, 1], pos[:, 2])
+    safe = np.where(rho > 0, rho, 1.0)
+    v_t = (pos[:, 1] * vel[:, 2] - pos[:, 2] * vel[:, 1]) / safe
+    out = {"time_s": float(snap["time"])}
+    for name, k in (("flesh", 1), ("seed", 0)):
+        m = kind == k
+        depth = 1e3 * (dims.screen_radius - rho[m])
+        out[name] = {"count": int(m.sum()),
+                     **{f"depth_p{q}_mm": (float(np.percentile(depth, q)) if m.any() else None) for q in (10, 50, 90)},
+                     "above_axis_share": float(np.mean(pos[m, 2] > 0)) if m.any() else None,
+                     "tangential_speed_p50_m_s": float(np.median(v_t[m])) if m.any() else None}
+    return out
+
+
 def read_snapshots(path) -> list[dict]:
     """The snapshots of a run file (``write_run``), in order."""
     with h5py.File(path, "r") as f:
