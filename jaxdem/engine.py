@@ -298,14 +298,16 @@ def _segment(system: System, state: State, n: int, step_fn=step, observe=None):
 _remap_history_jit = jax.jit(remap_history)
 
 
-def reallocate(system: System, state: State, extra_capacity: int = 0, grow_only: bool = False) -> State:
-    """A new neighbour list for ``state`` sized from its positions (+ ``extra_capacity``), with
-    the pair history moved onto it. ``grow_only``: neither the list width nor the cell capacity
-    falls below the current list's (an overflow of one must not shrink the other: sized afresh
-    from a loose moment, the other would overflow again later, each time a recompilation)."""
+def reallocate(system: System, state: State, extra_capacity: int = 0, grow_only: bool = False,
+               min_width: int = 0) -> State:
+    """A new neighbour list for ``state`` sized from its positions (+ ``extra_capacity``, at
+    least ``min_width`` wide), with the pair history moved onto it. ``grow_only``: neither the
+    list width nor the cell capacity falls below the current list's (an overflow of one must not
+    shrink the other: sized afresh from a loose moment, the other would overflow again later,
+    each time a recompilation)."""
     p = state.particles
-    keep = ({"min_width": int(state.nbrs.idx.shape[1]), "min_cell_capacity": int(state.nbrs.cell_list_capacity or 0)}
-            if grow_only else {})
+    keep = ({"min_width": max(int(state.nbrs.idx.shape[1]), min_width),
+             "min_cell_capacity": int(state.nbrs.cell_list_capacity or 0)} if grow_only else {"min_width": min_width})
     nbrs = system.allocate(search_positions(p.pos, p.active, system.lo, system.park), extra_capacity=extra_capacity,
                            **keep)
     hist = _remap_history_jit(state.nbrs.idx, nbrs.idx, state.pair_hist)
@@ -333,6 +335,22 @@ def overflow_kind(nbrs) -> str:
     return "+".join(name for bit, name in bits if code & int(bit))
 
 
+def grow_neighbours(system: System, state: State, kind: str, extra_capacity: int) -> State:
+    """``state`` with room for what overflowed (``kind``, ``overflow_kind``). A cell-only
+    overflow raises the cell capacity (to the fresh sizing from the current positions, at least
+    a quarter more, at least one more) and keeps the list, its width and its history as they
+    are: the list's rows did not overflow, and a wider list costs every step of the pair stage.
+    A row overflow reallocates (``reallocate(grow_only=True)``), one slot wider at least."""
+    nbrs = state.nbrs
+    cap, width = int(nbrs.cell_list_capacity or 0), int(nbrs.idx.shape[1])
+    if kind == "cell" and cap:
+        p = state.particles
+        fresh = system.allocate(search_positions(p.pos, p.active, system.lo, system.park),
+                                extra_capacity=extra_capacity, min_cell_capacity=-(-5 * cap // 4))
+        return replace(state, nbrs=nbrs.set(cell_list_capacity=max(int(fresh.cell_list_capacity), cap + 1)))
+    return reallocate(system, state, extra_capacity=extra_capacity, grow_only=True, min_width=width + 1)
+
+
 def drive(system: System, state: State, n_steps: int, segment: int = 200, callback: Callable | None = None,
           step_fn: Callable = step, max_retries: int = 8, observe: Callable | None = None,
           host_check: Callable | None = None, on_reallocate: Callable | None = None):
@@ -344,7 +362,7 @@ def drive(system: System, state: State, n_steps: int, segment: int = 200, callba
     ``observe(system, state) -> dict`` is recorded every step; returns ``(state, series)`` with
     ``series`` the observations concatenated per key (numpy, (n_steps, ...)), ``{}`` without
     ``observe``. ``callback(state, steps_done)`` runs after each accepted segment.
-    A reallocation never shrinks the list or the cell list (``reallocate(grow_only=True)``);
+    An overflow grows only what overflowed and never shrinks the rest (``grow_neighbours``);
     ``on_reallocate(event)`` receives ``{"step", "kind" (``overflow_kind``), "width": [before,
     after], "cell_capacity": [before, after]}`` for each one (each costs a recompilation)."""
     done = 0
@@ -359,7 +377,7 @@ def drive(system: System, state: State, n_steps: int, segment: int = 200, callba
             extra = max(8, 2 * extra)
             before = (int(state.nbrs.idx.shape[1]), int(state.nbrs.cell_list_capacity or 0))
             event = {"step": int(new.error_step), "kind": overflow_kind(new.nbrs)}
-            state = reallocate(system, state, extra_capacity=extra, grow_only=True)
+            state = grow_neighbours(system, state, event["kind"], extra)
             if on_reallocate is not None:
                 on_reallocate({**event, "width": [before[0], int(state.nbrs.idx.shape[1])],
                                "cell_capacity": [before[1], int(state.nbrs.cell_list_capacity or 0)]})

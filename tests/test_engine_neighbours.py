@@ -273,6 +273,8 @@ def test_driver_reports_each_reallocation_and_never_shrinks_a_buffer():
         (w0, w1), (c0, c1) = e["width"], e["cell_capacity"]
         assert w1 >= w0 and c1 >= c0
         assert ("row" not in e["kind"] or w1 > w0) and ("cell" not in e["kind"] or c1 > c0)
+        assert e["kind"] != "cell" or w1 == w0  # a cell-only overflow leaves the list's width alone
+    assert any(e["kind"] == "cell" for e in events)  # the collapse overflows its cells alone at least once
     assert final.nbrs.idx.shape[1] == events[-1]["width"][1]
 
 
