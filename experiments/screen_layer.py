@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -31,7 +32,14 @@ def main(argv=None) -> int:
     doc = {}
     for p in a.runs:
         snaps = dio.read_snapshots(p)
-        doc[Path(p).stem] = {"config": a.config, "snapshots": [dio.screen_layer(s, dims) for s in snaps],
+        meta = dio.read_meta(p)
+        out = meta.get("outcomes", {})
+        doc[Path(p).stem] = {"config": a.config, "design": meta.get("design"),
+                             "pulp_drain_m": meta.get("config", {}).get("pulp_drain"),
+                             # strict JSON: an outcome the run could not define (NaN in the file) is null
+                             "outcomes": {k: (v if isinstance(v, (int, float)) and math.isfinite(v) else None)
+                                          for k, v in ((k, out.get(k)) for k in ("G1", "G2", "G1_product", "G1_outlet"))},
+                             "snapshots": [dio.screen_layer(s, dims) for s in snaps],
                              "bed": [dio.bed_distribution(s, dims) for s in snaps]}
     if a.merge and a.out and Path(a.out).exists():
         doc = {**json.loads(Path(a.out).read_text()), **doc}

@@ -1,6 +1,7 @@
 """The device report is generated from the run records: the provisional strength is the measured
 one closest to G1 = 5 %, the table's numbers are the records' means, sweeps obey the >= 3 plans rule."""
 import json
+import math
 
 import numpy as np
 import pytest
@@ -217,3 +218,38 @@ def test_rsm_on_the_runs_recovers_a_known_quadratic_and_writes_the_optimum(tmp_p
     short = report.sections(recs[:-1])["rsm"]
     assert not short["fitted"] and short["settings_run"] == 12
     assert "Not fitted yet: 12 of Table 8's 13 settings" in report.markdown(recs[:-1])
+
+
+def test_speed_bed_section_from_constructed_censuses():
+    from jaxdem.device.report import speed_bed_section
+    rs = 0.15
+
+    def run(a, plan, counts, depth, seed_depth, vt_ratio, g1):
+        omega = a * 2 * math.pi / 60
+        snaps, bed = [], []
+        for k, n in enumerate(counts):
+            t = 0.5 + 0.25 * k
+            snaps.append({"time_s": t, "flesh_within_10mm": n // 4})
+            bed.append({"time_s": t, "flesh": {"count": n, "depth_p10_mm": depth - 2, "depth_p50_mm": depth,
+                                               "depth_p90_mm": depth + 2, "above_axis_share": 0.25},
+                        "seed": {"count": 100, "depth_p50_mm": seed_depth,
+                                 "tangential_speed_p50_m_s": vt_ratio * omega * (rs - 1e-3 * seed_depth)}})
+        snaps.insert(0, {"time_s": 0.25, "flesh_within_10mm": 0})  # before t_late: left out
+        bed.insert(0, {"time_s": 0.25, "flesh": {"count": 999}, "seed": {"count": 0}})
+        return {"design": {"speed_rpm": a, "plan": plan}, "outcomes": {"G1": g1}, "pulp_drain_m": 0.01,
+                "snapshots": snaps, "bed": bed}
+
+    doc = {"a": run(70.0, 0, [400, 200, 100], 40.0, 9.0, 1.0, 2.0), "b": run(70.0, 1, [400, 100, 20], 40.0, 9.0, 1.0, 4.0),
+           "c": run(150.0, 0, [400, 300, 200], 20.0, 6.0, 0.5, 8.0)}
+    sec = speed_bed_section(doc, rs)
+    lo, hi = sec["rows"]
+    assert lo["speed_rpm"] == 70.0 and lo["plans"] == [0, 1] and hi["plans"] == [0]
+    # k = ln(n(0.5) / n(1.0)) / 0.5 per plan (ln 4 / 0.5, ln 20 / 0.5), then the mean over plans
+    assert abs(lo["k_late"] - 0.5 * (math.log(4) + math.log(20)) / 0.5) < 1e-12
+    assert abs(hi["k_late"] - math.log(2) / 0.5) < 1e-12
+    assert lo["G1_mean"] == 3.0 and abs(lo["G1_sd"] - math.sqrt(2)) < 1e-12 and hi["G1_sd"] is None
+    assert abs(lo["seed_ride_ratio"] - 1.0) < 1e-12 and abs(hi["seed_ride_ratio"] - 0.5) < 1e-12
+    assert abs(lo["flesh_within_10mm_share"] - 0.25) < 1e-12 and lo["flesh_depth_p50_mm"] == 40.0
+    assert abs(hi["froude"] - (150 * 2 * math.pi / 60) ** 2 * rs / 9.81) < 1e-12
+    assert sec["pulp_drain_mm"] == 10.0
+    assert speed_bed_section({"a": doc["a"]}, rs) is None  # one speed: nothing to compare

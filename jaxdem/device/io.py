@@ -81,6 +81,12 @@ def bed_distribution(snap: dict, dims) -> dict:
     return out
 
 
+def read_meta(path) -> dict:
+    """The ``design``, ``config`` and ``outcomes`` a run file (``write_run``) was written with."""
+    with h5py.File(path, "r") as f:
+        return {k: json.loads(f.attrs[k]) for k in ("design", "config", "outcomes") if k in f.attrs}
+
+
 def read_snapshots(path) -> list[dict]:
     """The snapshots of a run file (``write_run``), in order."""
     with h5py.File(path, "r") as f:

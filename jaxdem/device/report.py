@@ -668,8 +668,9 @@ def rsm_lines(rs: dict | None) -> list[str]:
     return lines
 
 
-def markdown(records, figures: dict | None = None) -> str:
-    """The report text; every number comes from ``records`` or the packaged paper tables."""
+def markdown(records, figures: dict | None = None, speed_bed: dict | None = None) -> str:
+    """The report text; every number comes from ``records``, ``speed_bed`` (``speed_bed_section``)
+    or the packaged paper tables."""
     sec = sections(records)
     pc = sec["paper"]
     m8, sd8, n8 = _stats(pc["table8_G1"])
@@ -732,6 +733,10 @@ def markdown(records, figures: dict | None = None) -> str:
                   "| factor | outcome | change low -> high | verdict |", "|---|---|---|---|"]
         for j in sec["sweeps"]:
             lines.append(f"| {j['factor']} | {j['key']} | {_fmt(j.get('delta'))} | {j.get('verdict', '')} |")
+    if speed_bed:
+        lines += speed_bed_lines(speed_bed, broken_share(_at_model(records, provisional_model(records))
+                                                          if provisional_model(records) else records,
+                                                          [r["speed_rpm"] for r in speed_bed["rows"]]))
     if sec.get("sensitivity"):
         lines += ["", "## Sensitivity: Table 3's flesh cohesion (JKR surface energy of flesh-flesh and seed-flesh)", "",
                   "| x Table 3 | sigma_c (Pa) | plan | G1 product % | G2 % | same run with Table 3: G1 % | G2 % |",
@@ -780,6 +785,120 @@ def markdown(records, figures: dict | None = None) -> str:
     if figures:
         lines += [""] + [f"![{k}]({v})" for k, v in figures.items()]
     return "\n".join(lines) + "\n"
+
+
+def speed_bed_section(doc: dict, screen_radius: float, t_late: float = 0.5) -> dict | None:
+    """Where the flesh is against speed, from ``experiments.screen_layer`` output (``doc``: run
+    name -> its census ``snapshots`` and ``bed``, with ``design``, ``outcomes``, ``pulp_drain_m``).
+    Per speed (runs grouped by A; their plans listed): G1 mean and sd over plans; the flesh
+    spheres' late decay rate k = ln(n(t_late) / n(end)) / (end - t_late) (1/s, from the counts
+    left inside); averaged over the snapshots at t >= ``t_late`` and then over plans: the flesh's
+    depth inside the screen (10th, 50th, 90th percentile, mm), its share within 10 mm of the
+    screen and above the axis, the seed bed's median depth, and the seeds' median tangential
+    speed over omega (R_s - that depth) (1: the bed turns with the roller); the Froude number
+    omega^2 R_s / g (above 1 a bed turning with the roller is pressed on the screen all round)."""
+    by = {}
+    for name, run in doc.items():
+        d = run.get("design") or {}
+        if "speed_rpm" in d and run.get("bed"):
+            by.setdefault(float(d["speed_rpm"]), []).append(run)
+    if len(by) < 2:
+        return None
+    rows = []
+    for a in sorted(by):
+        runs = sorted(by[a], key=lambda r: r["design"]["plan"])
+        omega = a * 2.0 * math.pi / 60.0
+        per = []
+        for r in runs:
+            late = [(c, b) for c, b in zip(r["snapshots"], r["bed"]) if c["time_s"] >= t_late - 1e-9 and b["flesh"]["count"]]
+            if not late:
+                continue
+            f = [b["flesh"] for _, b in late]
+            sd = [b["seed"] for _, b in late if b["seed"]["count"]]
+            n0, n1 = late[0][1]["flesh"]["count"], late[-1][1]["flesh"]["count"]
+            t0, t1 = late[0][0]["time_s"], late[-1][0]["time_s"]
+            ride = [x["tangential_speed_p50_m_s"] / (omega * (screen_radius - 1e-3 * x["depth_p50_mm"])) for x in sd]
+            per.append({"plan": r["design"]["plan"], "G1": (r.get("outcomes") or {}).get("G1"),
+                        "k_late": math.log(n0 / n1) / (t1 - t0) if t1 > t0 and n1 > 0 else None,
+                        **{f"flesh_depth_p{q}_mm": float(np.mean([x[f"depth_p{q}_mm"] for x in f])) for q in (10, 50, 90)},
+                        "flesh_within_10mm_share": float(np.mean([c["flesh_within_10mm"] / b["flesh"]["count"]
+                                                                   for c, b in late])),
+                        "flesh_above_axis_share": float(np.mean([x["above_axis_share"] for x in f])),
+                        "seed_depth_p50_mm": float(np.mean([x["depth_p50_mm"] for x in sd])) if sd else None,
+                        "seed_ride_ratio": float(np.mean(ride)) if ride else None})
+        if not per:
+            continue
+        mean = lambda k: (float(np.mean([x[k] for x in per if x[k] is not None]))
+                          if any(x[k] is not None for x in per) else None)
+        g1 = [x["G1"] for x in per if x["G1"] is not None]
+        rows.append({"speed_rpm": a, "plans": [x["plan"] for x in per], "froude": omega ** 2 * screen_radius / 9.81,
+                     "G1_mean": float(np.mean(g1)) if g1 else None,
+                     "G1_sd": float(np.std(g1, ddof=1)) if len(g1) > 1 else None,
+                     **{k: mean(k) for k in ("k_late", "flesh_depth_p10_mm", "flesh_depth_p50_mm", "flesh_depth_p90_mm",
+                                              "flesh_within_10mm_share", "flesh_above_axis_share", "seed_depth_p50_mm",
+                                              "seed_ride_ratio")},
+                     "per_plan": per})
+    drains = {r.get("pulp_drain_m") for r in doc.values()}
+    return {"rows": rows, "t_late_s": t_late, "pulp_drain_mm": 1e3 * drains.pop() if len(drains) == 1 and None not in drains else None}
+
+
+def broken_share(records, speeds, gap: float = 3.0, angle: float = 5.0) -> dict:
+    """Per speed: the mean over the records at (speed, ``gap``, ``angle``) of the share of flesh
+    bonds broken by the end (``series.broken_bonds[-1] / bonds_total``) and the records counted."""
+    out = {}
+    for a in speeds:
+        v = [r["series"]["broken_bonds"][-1] / r["bonds_total"] for r in records
+             if design_of(r) == (a, gap, angle) and r.get("series") and r.get("bonds_total")]
+        out[a] = {"share": float(np.mean(v)) if v else None, "runs": len(v)}
+    return out
+
+
+def speed_bed_lines(sec: dict | None, broken: dict | None = None) -> list[str]:
+    """The report's lines for ``speed_bed_section`` and ``broken_share`` (numbers from the data only)."""
+    if not sec or not sec["rows"]:
+        return []
+    f = _fmt
+    lines = ["", "## Why G1 rises with speed here: where the flesh is (snapshots every 50 ms)", "",
+             "`python -m experiments.screen_layer RUN.h5 ... --out experiments/results/device/checks/screen_layer_speed.json` "
+             "on runs written by `experiments.separator --out RUN.h5 --snapshot-every 0.05` (B = 3 mm, C = 5 deg, "
+             f"provisional model); columns after k averaged over the snapshots from {sec['t_late_s']:g} s on, then over "
+             "plans (`report.speed_bed_section`).", "",
+             "| A (r/min) | plans | omega^2 R_s / g | G1 (%) | flesh decay k (1/s) | flesh depth p10 / p50 / p90 (mm) | "
+             "flesh within 10 mm | flesh above the axis | seed bed depth p50 (mm) | seeds' speed / roller's |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in sec["rows"]:
+        g1 = f(r["G1_mean"]) + ("" if r["G1_sd"] is None else f" +- {f(r['G1_sd'])}")
+        lines.append(f"| {r['speed_rpm']:g} | {len(r['plans'])} | {f(r['froude'])} | {g1} | {f(r['k_late'])} | "
+                     f"{f(r['flesh_depth_p10_mm'], 1)} / {f(r['flesh_depth_p50_mm'], 1)} / {f(r['flesh_depth_p90_mm'], 1)} | "
+                     f"{f(r['flesh_within_10mm_share'], 3)} | {f(r['flesh_above_axis_share'])} | "
+                     f"{f(r['seed_depth_p50_mm'], 1)} | {f(r['seed_ride_ratio'])} |")
+    lo, hi = sec["rows"][0], sec["rows"][-1]
+    d = sec["pulp_drain_mm"]
+    b = broken or {}
+    shares = [b[r["speed_rpm"]] for r in (lo, hi) if b.get(r["speed_rpm"], {}).get("share") is not None]
+    if len(shares) == 2:
+        lines += ["", f"Flesh bonds broken by 1 s (all plans of the campaign at these designs): {f(100 * shares[0]['share'], 1)} % "
+                  f"at {lo['speed_rpm']:g} r/min ({shares[0]['runs']} runs), {f(100 * shares[1]['share'], 1)} % at "
+                  f"{hi['speed_rpm']:g} r/min ({shares[1]['runs']} runs)."
+                  + (" The paper's mechanism for G1 falling with speed (faster scrapers break more flesh) has nothing left "
+                     "to act on in this model at the provisional strength: G1 here is set by how fast the broken flesh "
+                     "(pulp) reaches the screen and drains." if min(x["share"] for x in shares) >= 0.99 else "")]
+    lines += ["", f"From {lo['speed_rpm']:g} to {hi['speed_rpm']:g} r/min the flesh's late decay rate goes from "
+              f"{f(lo['k_late'])} to {f(hi['k_late'])} 1/s and G1 from {f(lo['G1_mean'])} to {f(hi['G1_mean'])} %. "
+              f"The seeds turn with the roller at both (speed ratio {f(lo['seed_ride_ratio'])} and "
+              f"{f(hi['seed_ride_ratio'])}); at {hi['speed_rpm']:g} r/min (omega^2 R_s / g {f(hi['froude'])}) their bed is "
+              f"{f(hi['seed_depth_p50_mm'], 1)} mm deep (median; {f(lo['seed_depth_p50_mm'], 1)} mm at {lo['speed_rpm']:g}) "
+              f"and the flesh left lies {f(hi['flesh_depth_p10_mm'], 1)}-{f(hi['flesh_depth_p90_mm'], 1)} mm inside the "
+              f"screen (10th-90th percentile; {f(lo['flesh_depth_p10_mm'], 1)}-{f(lo['flesh_depth_p90_mm'], 1)} mm at "
+              f"{lo['speed_rpm']:g}); its share within 10 mm of the screen is {f(hi['flesh_within_10mm_share'], 3)} "
+              f"({f(lo['flesh_within_10mm_share'], 3)} at {lo['speed_rpm']:g})."
+              + ("" if d is None else
+                 f" Pulp drains only from within {f(d, 2)} mm of the screen over a hole (the drain depth calibrated at "
+                 "the centre), a hard distance that does not depend on how hard the bed is pressed against the screen. "
+                 "Candidate cause, not yet tested: real juice flows through the seed bed under a centrifugal head that "
+                 "grows with omega^2 (Darcy flow), which would make drainage faster at higher speed; this rule has no such "
+                 "term.")]
+    return lines
 
 
 def figures(records, out_dir) -> dict:
@@ -902,8 +1021,12 @@ def write(run_dir, out_dir) -> Path:
     records = load(run_dir)
     figs = figures(records, out_dir)
     path = Path(out_dir) / "report.md"
-    path.write_text(markdown(records, figs))
+    sl = Path(out_dir) / "checks" / "screen_layer_speed.json"
+    from .separator import PRODUCTION
+    speed_bed = speed_bed_section(json.loads(sl.read_text()), PRODUCTION.dims.screen_radius) if sl.exists() else None
+    path.write_text(markdown(records, figs, speed_bed))
     sec = sections(records)
+    sec["speed_bed"] = speed_bed
     (Path(out_dir) / "report_data.json").write_text(json.dumps(sec, indent=1, allow_nan=False))
     rs = sec.get("rsm")
     if rs and rs["fitted"]:
