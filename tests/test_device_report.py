@@ -253,3 +253,26 @@ def test_speed_bed_section_from_constructed_censuses():
     assert abs(hi["froude"] - (150 * 2 * math.pi / 60) ** 2 * rs / 9.81) < 1e-12
     assert sec["pulp_drain_mm"] == 10.0
     assert speed_bed_section({"a": doc["a"]}, rs) is None  # one speed: nothing to compare
+
+
+def test_speed_bed_verdict_needs_three_plans_and_two_standard_errors():
+    from jaxdem.device.report import speed_bed_verdict
+    lo = {"plans": [0, 1, 2], "k": 10.0, "k_sd": 1.5}
+    hi = {"plans": [0, 1, 2], "k": 7.0, "k_sd": 1.5}  # se = sqrt(2 * 2.25 / 3) = 1.22; 2 se = 2.45 < 3
+    assert speed_bed_verdict(lo, hi, "k") == "resolved"
+    assert speed_bed_verdict(lo, dict(hi, k=8.0), "k") == "not resolved"  # 2 < 2.45
+    assert speed_bed_verdict(lo, dict(hi, plans=[0, 1]), "k") == "not resolved (fewer than 3 plans)"
+
+
+def test_drain_sensitivity_groups_by_depth_and_speed():
+    from jaxdem.device.report import drain_lines, drain_sensitivity
+    rec = lambda a, d, g1: {"design": {"speed_rpm": a, "pulp_drain_m": d}, "G1": g1}
+    runs = [rec(70.0, 0.01068, 2.0), rec(70.0, 0.01068, 4.0), rec(150.0, 0.01068, 10.0),
+            rec(70.0, 0.01424, 1.0), rec(150.0, 0.01424, 1.5), rec(150.0, None, 99.0)]
+    rows = drain_sensitivity(runs)
+    assert [(r["drain_mm"], r["speed_rpm"], r["plans"]) for r in rows] == [(10.68, 70.0, 2), (10.68, 150.0, 1),
+                                                                            (14.24, 70.0, 1), (14.24, 150.0, 1)]
+    assert rows[0]["G1_mean"] == 3.0 and rows[1]["G1_sd"] is None
+    text = "\n".join(drain_lines(rows))
+    assert "At D = 10.68 mm G1 changes by 7.00 points" in text and "at D = 14.24 mm G1 changes by 0.50 points" in text
+    assert drain_lines(rows[:2]) == []  # one depth: no sensitivity to show

@@ -737,6 +737,7 @@ def markdown(records, figures: dict | None = None, speed_bed: dict | None = None
         lines += speed_bed_lines(speed_bed, broken_share(_at_model(records, provisional_model(records))
                                                           if provisional_model(records) else records,
                                                           [r["speed_rpm"] for r in speed_bed["rows"]]))
+        lines += drain_lines(speed_bed.get("drain", []))
     if sec.get("sensitivity"):
         lines += ["", "## Sensitivity: Table 3's flesh cohesion (JKR surface energy of flesh-flesh and seed-flesh)", "",
                   "| x Table 3 | sigma_c (Pa) | plan | G1 product % | G2 % | same run with Table 3: G1 % | G2 % |",
@@ -785,6 +786,21 @@ def markdown(records, figures: dict | None = None, speed_bed: dict | None = None
     if figures:
         lines += [""] + [f"![{k}]({v})" for k, v in figures.items()]
     return "\n".join(lines) + "\n"
+
+
+#: the speed-bed quantities whose change from the lowest to the highest speed is judged against the plans
+SPEED_BED_JUDGED = ("k_late", "flesh_depth_p50_mm", "flesh_within_10mm_share")
+
+
+def speed_bed_verdict(lo: dict, hi: dict, key: str) -> str:
+    """'resolved' when |hi - lo| exceeds twice the standard error of the difference of the two
+    plan means (sd_i^2 / n_i summed, each sd over that speed's plans), with 3 plans or more at
+    both; otherwise 'not resolved' (with the reason when plans are missing)."""
+    n0, n1 = len(lo["plans"]), len(hi["plans"])
+    if min(n0, n1) < 3 or lo.get(f"{key}_sd") is None or hi.get(f"{key}_sd") is None:
+        return "not resolved (fewer than 3 plans)"
+    se = math.sqrt(lo[f"{key}_sd"] ** 2 / n0 + hi[f"{key}_sd"] ** 2 / n1)
+    return "resolved" if abs(hi[key] - lo[key]) > 2.0 * se else "not resolved"
 
 
 def speed_bed_section(doc: dict, screen_radius: float, t_late: float = 0.5) -> dict | None:
@@ -837,6 +853,9 @@ def speed_bed_section(doc: dict, screen_radius: float, t_late: float = 0.5) -> d
                      **{k: mean(k) for k in ("k_late", "flesh_depth_p10_mm", "flesh_depth_p50_mm", "flesh_depth_p90_mm",
                                               "flesh_within_10mm_share", "flesh_above_axis_share", "seed_depth_p50_mm",
                                               "seed_ride_ratio")},
+                     **{f"{k}_sd": (float(np.std([x[k] for x in per if x[k] is not None], ddof=1))
+                                    if sum(x[k] is not None for x in per) > 1 else None)
+                        for k in SPEED_BED_JUDGED},
                      "per_plan": per})
     drains = {r.get("pulp_drain_m") for r in doc.values()}
     return {"rows": rows, "t_late_s": t_late, "pulp_drain_mm": 1e3 * drains.pop() if len(drains) == 1 and None not in drains else None}
@@ -883,21 +902,63 @@ def speed_bed_lines(sec: dict | None, broken: dict | None = None) -> list[str]:
                   + (" The paper's mechanism for G1 falling with speed (faster scrapers break more flesh) has nothing left "
                      "to act on in this model at the provisional strength: G1 here is set by how fast the broken flesh "
                      "(pulp) reaches the screen and drains." if min(x["share"] for x in shares) >= 0.99 else "")]
+    v = {k: speed_bed_verdict(lo, hi, k) for k in SPEED_BED_JUDGED}
     lines += ["", f"From {lo['speed_rpm']:g} to {hi['speed_rpm']:g} r/min the flesh's late decay rate goes from "
-              f"{f(lo['k_late'])} to {f(hi['k_late'])} 1/s and G1 from {f(lo['G1_mean'])} to {f(hi['G1_mean'])} %. "
+              f"{f(lo['k_late'])} to {f(hi['k_late'])} 1/s ({v['k_late']}: 2 standard errors of the difference of the "
+              f"plan means) and G1 from {f(lo['G1_mean'])} to {f(hi['G1_mean'])} %; the flesh's median depth from "
+              f"{f(lo['flesh_depth_p50_mm'], 1)} to {f(hi['flesh_depth_p50_mm'], 1)} mm ({v['flesh_depth_p50_mm']}), its "
+              f"share within 10 mm of the screen from {f(lo['flesh_within_10mm_share'], 3)} to "
+              f"{f(hi['flesh_within_10mm_share'], 3)} ({v['flesh_within_10mm_share']}). "
               f"The seeds turn with the roller at both (speed ratio {f(lo['seed_ride_ratio'])} and "
               f"{f(hi['seed_ride_ratio'])}); at {hi['speed_rpm']:g} r/min (omega^2 R_s / g {f(hi['froude'])}) their bed is "
               f"{f(hi['seed_depth_p50_mm'], 1)} mm deep (median; {f(lo['seed_depth_p50_mm'], 1)} mm at {lo['speed_rpm']:g}) "
               f"and the flesh left lies {f(hi['flesh_depth_p10_mm'], 1)}-{f(hi['flesh_depth_p90_mm'], 1)} mm inside the "
               f"screen (10th-90th percentile; {f(lo['flesh_depth_p10_mm'], 1)}-{f(lo['flesh_depth_p90_mm'], 1)} mm at "
-              f"{lo['speed_rpm']:g}); its share within 10 mm of the screen is {f(hi['flesh_within_10mm_share'], 3)} "
-              f"({f(lo['flesh_within_10mm_share'], 3)} at {lo['speed_rpm']:g})."
+              f"{lo['speed_rpm']:g})"
+              + (": a thinner layer resting on the turning seed bed rather than spread through the compartments."
+                 if (hi["flesh_depth_p90_mm"] - hi["flesh_depth_p10_mm"]) < (lo["flesh_depth_p90_mm"] - lo["flesh_depth_p10_mm"])
+                 else ".")
               + ("" if d is None else
                  f" Pulp drains only from within {f(d, 2)} mm of the screen over a hole (the drain depth calibrated at "
                  "the centre), a hard distance that does not depend on how hard the bed is pressed against the screen. "
                  "Candidate cause, not yet tested: real juice flows through the seed bed under a centrifugal head that "
                  "grows with omega^2 (Darcy flow), which would make drainage faster at higher speed; this rule has no such "
                  "term.")]
+    return lines
+
+
+def drain_sensitivity(runs) -> list[dict]:
+    """G1 (mean, sd, plans) per (speed, pulp drain depth) over full-run records ``runs`` (the
+    speed checks' own runs, one gap and angle), sorted by depth then speed."""
+    by = {}
+    for r in runs:
+        d = r["design"]
+        if r.get("G1") is not None and d.get("pulp_drain_m") is not None:
+            by.setdefault((round(1e3 * d["pulp_drain_m"], 2), d["speed_rpm"]), []).append(r["G1"])
+    return [{"drain_mm": dm, "speed_rpm": a, "plans": len(v), "G1_mean": float(np.mean(v)),
+             "G1_sd": float(np.std(v, ddof=1)) if len(v) > 1 else None} for (dm, a), v in sorted(by.items())]
+
+
+def drain_lines(rows: list[dict]) -> list[str]:
+    """The report's lines for ``drain_sensitivity`` (only when more than one depth was run)."""
+    depths = sorted({r["drain_mm"] for r in rows})
+    if len(depths) < 2:
+        return []
+    lines = ["", "Sensitivity of the speed effect to the drain depth D (the speed checks' own runs, "
+             "`experiments/results/device/checks/speed/*.json`; D in seed thicknesses of 3.56 mm: 3 is the "
+             "provisional model's, 4 one more):", "", "| D (mm) | A (r/min) | plans | G1 (%) |", "|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['drain_mm']:g} | {r['speed_rpm']:g} | {r['plans']} | {_fmt(r['G1_mean'])}"
+                     + ("" if r["G1_sd"] is None else f" +- {_fmt(r['G1_sd'])}") + " |")
+    parts = []
+    for dm in depths:
+        rs = sorted((r for r in rows if r["drain_mm"] == dm), key=lambda r: r["speed_rpm"])
+        if len(rs) >= 2:
+            parts.append(f"at D = {dm:g} mm G1 changes by {_fmt(rs[-1]['G1_mean'] - rs[0]['G1_mean'])} points from "
+                         f"{rs[0]['speed_rpm']:g} to {rs[-1]['speed_rpm']:g} r/min")
+    if parts:
+        text = "; ".join(parts)
+        lines += ["", text[0].upper() + text[1:] + "."]
     return lines
 
 
@@ -1024,6 +1085,8 @@ def write(run_dir, out_dir) -> Path:
     sl = Path(out_dir) / "checks" / "screen_layer_speed.json"
     from .separator import PRODUCTION
     speed_bed = speed_bed_section(json.loads(sl.read_text()), PRODUCTION.dims.screen_radius) if sl.exists() else None
+    if speed_bed is not None:
+        speed_bed["drain"] = drain_sensitivity(load(Path(out_dir) / "checks" / "speed"))
     path.write_text(markdown(records, figs, speed_bed))
     sec = sections(records)
     sec["speed_bed"] = speed_bed
