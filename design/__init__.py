@@ -3,7 +3,8 @@ full quadratic OLS with Design-Expert-style ANOVA, Derringer desirability).
 
 Modules: :mod:`design.doe`, :mod:`design.rsm`, :mod:`design.desirability`,
 :mod:`design.plots`, :mod:`design.optimise` (projected gradient design optimisation, SPSA
-baseline), :mod:`design.gradcheck` (AD against finite differences).  CLIs:
+baseline), :mod:`design.gradcheck` (AD against finite differences), :mod:`design.replicates` (how much
+of an outcome's spread is the designs' and how much the replicates').  CLIs:
 ``python -m design.rsm --help``, ``python -m design.optimise --help``,
 ``python -m design.gradcheck --help``.  Names are
 imported lazily so that ``python -m design.rsm`` runs cleanly.
@@ -19,7 +20,7 @@ _EXPORTS = {
     "DesignObjective": "optimise", "responses_objective": "optimise", "desirability_scalarisation": "optimise",
     "weighted_sum_scalarisation": "optimise", "synthetic_objective": "optimise", "OptimiserConfig": "optimise",
     "minimise": "optimise", "SPSAConfig": "optimise", "spsa": "optimise", "equal_budget": "optimise",
-    "GradCheck": "gradcheck", "relative_error": "gradcheck",
+    "GradCheck": "gradcheck", "relative_error": "gradcheck", "reliability": "replicates",
 }
 __all__ = list(_EXPORTS)
 
