@@ -276,3 +276,15 @@ def test_drain_sensitivity_groups_by_depth_and_speed():
     text = "\n".join(drain_lines(rows))
     assert "At D = 10.68 mm G1 changes by 7.00 points" in text and "at D = 14.24 mm G1 changes by 0.50 points" in text
     assert drain_lines(rows[:2]) == []  # one depth: no sensitivity to show
+
+
+def test_budget_counts_runs_within_ten_minutes_and_lists_the_run_alone():
+    from jaxdem.device.report import budget_lines, budget_section
+    rec = lambda w, t=1.0: {"design": {"speed_rpm": 110.0, "gap_mm": 3.0, "angle_deg": 5.0, "plan": 0, "time_s": t},
+                            "performance": {"wall_s": w, "build_s": 14.0, "first_segment_s": 40.0,
+                                            "particle_steps_per_s": 5e5, "peak_rss_mb": 2500.0}}
+    b = budget_section([rec(300.0), rec(500.0), rec(650.0), rec(50.0, t=0.1)], [rec(355.0)])
+    assert b["runs"] == 3 and b["within"] == 2 and b["max_s"] == 650.0 and b["median_s"] == 500.0
+    text = "\n".join(budget_lines(b))
+    assert "2 of 3 within 600 s" in text and "355 s in all" in text and "110 r/min, 3 mm, 5 deg, plan 0" in text
+    assert budget_section([], []) is None

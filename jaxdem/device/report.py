@@ -668,9 +668,9 @@ def rsm_lines(rs: dict | None) -> list[str]:
     return lines
 
 
-def markdown(records, figures: dict | None = None, speed_bed: dict | None = None) -> str:
-    """The report text; every number comes from ``records``, ``speed_bed`` (``speed_bed_section``)
-    or the packaged paper tables."""
+def markdown(records, figures: dict | None = None, speed_bed: dict | None = None, budget: dict | None = None) -> str:
+    """The report text; every number comes from ``records``, ``speed_bed`` (``speed_bed_section``),
+    ``budget`` (``budget_section``) or the packaged paper tables."""
     sec = sections(records)
     pc = sec["paper"]
     m8, sd8, n8 = _stats(pc["table8_G1"])
@@ -733,6 +733,7 @@ def markdown(records, figures: dict | None = None, speed_bed: dict | None = None
                   "| factor | outcome | change low -> high | verdict |", "|---|---|---|---|"]
         for j in sec["sweeps"]:
             lines.append(f"| {j['factor']} | {j['key']} | {_fmt(j.get('delta'))} | {j.get('verdict', '')} |")
+    lines += budget_lines(budget)
     if speed_bed:
         lines += speed_bed_lines(speed_bed, broken_share(_at_model(records, provisional_model(records))
                                                           if provisional_model(records) else records,
@@ -962,6 +963,50 @@ def drain_lines(rows: list[dict]) -> list[str]:
     return lines
 
 
+#: the issue's budget for one production run of the paper's protocol on this machine (s)
+RUN_BUDGET_S = 600.0
+
+
+def budget_section(records, alone) -> dict | None:
+    """Wall time of full production runs (``records``: 1 s runs of one model, any loading of the
+    machine: n, min, median, max, how many within ``RUN_BUDGET_S``) and of the runs made alone
+    on the otherwise idle machine (``alone``: records from ``checks/timing``; wall, build and
+    first segment s, particle-steps/s, peak RSS MB)."""
+    walls = [r["performance"]["wall_s"] for r in records
+             if r.get("performance", {}).get("wall_s") is not None and r["design"].get("time_s") == 1.0]
+    if not walls and not alone:
+        return None
+    out = {"budget_s": RUN_BUDGET_S, "runs": len(walls)}
+    if walls:
+        out.update({"min_s": float(min(walls)), "median_s": float(np.median(walls)), "max_s": float(max(walls)),
+                    "within": int(sum(w <= RUN_BUDGET_S for w in walls))})
+    out["alone"] = [{"design": list(design_of(r)), "plan": r["design"]["plan"],
+                     **{k: r["performance"].get(k) for k in ("wall_s", "build_s", "first_segment_s",
+                                                            "particle_steps_per_s", "peak_rss_mb")}}
+                    for r in alone]
+    return out
+
+
+def budget_lines(b: dict | None) -> list[str]:
+    """The report's lines for ``budget_section``."""
+    if not b:
+        return []
+    lines = ["", "## The 10-minute budget for one run of the paper's protocol", ""]
+    if b["runs"]:
+        lines.append(f"Over the {b['runs']} full 1 s production runs on record (each timed with the engine and the "
+                     "machine load of its day: campaigns run two at a time, one per core, and the older records predate "
+                     f"the later speed work): wall time {_fmt(b['min_s'], 0)} to {_fmt(b['max_s'], 0)} s, median "
+                     f"{_fmt(b['median_s'], 0)} s; {b['within']} of {b['runs']} within {b['budget_s']:.0f} s.")
+    for a in b["alone"]:
+        d = a["design"]
+        lines.append(f"One run alone on the otherwise idle machine ({d[0]:g} r/min, {d[1]:g} mm, {d[2]:g} deg, plan "
+                     f"{a['plan']}; `experiments/results/device/checks/timing/`): {_fmt(a['wall_s'], 0)} s in all, of "
+                     f"which {_fmt(a['build_s'], 0)} s building and {_fmt(a['first_segment_s'], 0)} s to the end of the first "
+                     f"segment (compilation), {_fmt(a['particle_steps_per_s'], 0)} particle-steps/s after it, peak RSS "
+                     f"{_fmt(a['peak_rss_mb'], 0)} MB.")
+    return lines
+
+
 def figures(records, out_dir) -> dict:
     """PNG figures from the records: G1 against strength, flesh passage over time (Figure 12
     analogue), the sweeps with error bars. Returns {title: file name}."""
@@ -1087,9 +1132,12 @@ def write(run_dir, out_dir) -> Path:
     speed_bed = speed_bed_section(json.loads(sl.read_text()), PRODUCTION.dims.screen_radius) if sl.exists() else None
     if speed_bed is not None:
         speed_bed["drain"] = drain_sensitivity(load(Path(out_dir) / "checks" / "speed"))
-    path.write_text(markdown(records, figs, speed_bed))
+    model = provisional_model(records)
+    budget = budget_section(_at_model(records, model) if model else [], load(Path(out_dir) / "checks" / "timing"))
+    path.write_text(markdown(records, figs, speed_bed, budget))
     sec = sections(records)
     sec["speed_bed"] = speed_bed
+    sec["budget"] = budget
     (Path(out_dir) / "report_data.json").write_text(json.dumps(sec, indent=1, allow_nan=False))
     rs = sec.get("rsm")
     if rs and rs["fitted"]:
