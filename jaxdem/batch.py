@@ -17,7 +17,7 @@ machine with several GPUs the same call shards over them; over several hosts, ca
 host's devices and the same mesh spans them (each process must pass the same global batch).
 
 The driver is ``engine.drive``'s loop for a batch: after each segment every member's error bits
-are read; a member whose neighbour list overflowed gets a larger list (``engine.reallocate``), all
+are read; a member whose neighbour list overflowed gets room for what overflowed (``engine.grow_neighbours``), all
 members are padded to the widest list (sentinel slots, zero history: no pair is added or lost,
 tested against the members' own sequential runs) and the segment is re-run from its start;
 ``engine.check`` (non-finite values, escaped particles) raises naming the member.
@@ -36,7 +36,7 @@ import numpy as np
 from jax.sharding import Mesh, PartitionSpec
 
 from . import errors
-from .engine import State, System, _segment, check, reallocate, step
+from .engine import State, System, _segment, check, grow_neighbours, overflow_kind, step
 from .errors import SimulationError
 from .pytree import replace
 
@@ -119,9 +119,9 @@ def drive(systems: System, states: State, n_steps: int, segment: int = 200, step
             overflow = (np.asarray(new.error) & errors.NEIGHBOUR_OVERFLOW) != 0
             if not overflow.any():
                 break
-            members = unstack(states, size)
-            grown = [reallocate(members_sys[b], m, extra_capacity=8 * 2 ** attempt, grow_only=True) if overflow[b] else m
-                     for b, m in enumerate(members)]
+            members, tried = unstack(states, size), unstack(new, size)
+            grown = [grow_neighbours(members_sys[b], m, overflow_kind(tried[b].nbrs), 8 * 2 ** attempt)
+                     if overflow[b] else m for b, m in enumerate(members)]
             states = stack(grown)
         else:
             raise SimulationError(f"neighbour list still overflows after {max_retries} reallocations "

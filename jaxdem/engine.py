@@ -36,7 +36,7 @@ from .contact import ContactHistory, ContactLaw, hertz_mindlin, jkr_break_separa
 from .errors import ConfigError, SimulationError
 from .forces import pair_forces, wall_forces
 from .materials import MaterialTable, effective_youngs, rayleigh_time_step
-from .neighbours import NeighbourSpec, remap_history, search_positions
+from .neighbours import NeighbourSpec, cell_occupancy, remap_history, search_positions
 from .pytree import pytree_dataclass, replace, static_field
 from .state import Particles
 
@@ -296,6 +296,7 @@ def _segment(system: System, state: State, n: int, step_fn=step, observe=None):
 
 # on the host after an overflow: op by op, each of its ~60 ops was compiled on its own
 _remap_history_jit = jax.jit(remap_history)
+_cell_occupancy_jit = jax.jit(cell_occupancy, static_argnums=0)
 
 
 def reallocate(system: System, state: State, extra_capacity: int = 0, grow_only: bool = False,
@@ -345,9 +346,10 @@ def grow_neighbours(system: System, state: State, kind: str, extra_capacity: int
     cap, width = int(nbrs.cell_list_capacity or 0), int(nbrs.idx.shape[1])
     if kind == "cell" and cap:
         p = state.particles
-        fresh = system.allocate(search_positions(p.pos, p.active, system.lo, system.park),
-                                extra_capacity=extra_capacity, min_cell_capacity=-(-5 * cap // 4))
-        return replace(state, nbrs=nbrs.set(cell_list_capacity=max(int(fresh.cell_list_capacity), cap + 1)))
+        # the allocator's own cell sizing (occupancy x multiplier + a quarter of the extra), without building a list
+        occ = int(_cell_occupancy_jit(system.neighbour, p.pos, p.active, system.lo, system.park))
+        fresh = int(occ * system.neighbour.capacity_multiplier) + int(extra_capacity) // 4
+        return replace(state, nbrs=nbrs.set(cell_list_capacity=max(fresh, -(-5 * cap // 4), cap + 1)))
     return reallocate(system, state, extra_capacity=extra_capacity, grow_only=True, min_width=width + 1)
 
 

@@ -735,8 +735,8 @@ def markdown(records, figures: dict | None = None, speed_bed: dict | None = None
             lines.append(f"| {j['factor']} | {j['key']} | {_fmt(j.get('delta'))} | {j.get('verdict', '')} |")
     lines += budget_lines(budget)
     if speed_bed:
-        lines += speed_bed_lines(speed_bed, broken_share(_at_model(records, provisional_model(records))
-                                                          if provisional_model(records) else records,
+        model = provisional_model(records)
+        lines += speed_bed_lines(speed_bed, broken_share(_at_model(records, model) if model else records,
                                                           [r["speed_rpm"] for r in speed_bed["rows"]]))
         lines += drain_lines(speed_bed.get("drain", []))
     if sec.get("sensitivity"):
