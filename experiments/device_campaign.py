@@ -22,8 +22,9 @@ SWEEPS = [(70.0, 3.0, 5.0), (150.0, 3.0, 5.0), (110.0, 1.0, 5.0), (110.0, 5.0, 5
           (110.0, 3.0, 10.0)]
 
 
-def cases(study, strengths, plans, time, config, cohesion=None, pulp_cohesion=None, pulp_drain=None, points=()):
-    pulp = {"pulp_cohesion": pulp_cohesion, "pulp_drain": pulp_drain}
+def cases(study, strengths, plans, time, config, cohesion=None, pulp_cohesion=None, pulp_drain=None, points=(),
+          pulp_drain_exponent=None):
+    pulp = {"pulp_cohesion": pulp_cohesion, "pulp_drain": pulp_drain, "pulp_drain_exponent": pulp_drain_exponent}
     if study == "points":
         return [Case(*d, plan=p, flesh_strength=strengths[0], time=time, config=config, **pulp)
                 for p in plans for d in points]
@@ -85,6 +86,8 @@ def main(argv=None) -> int:
                     help="broken flesh becomes pulp with this x Table 3's flesh JKR energy (default: no pulp)")
     ap.add_argument("--pulp-drain", type=float, default=None,
                     help="m: pulp sieves within this of the screen over a hole (needs --pulp-cohesion)")
+    ap.add_argument("--pulp-drain-exponent", type=float, default=None,
+                    help="beta: the drain depth grows as (g + omega^2 R)^beta, --pulp-drain at 110 r/min (default 0)")
     ap.add_argument("--only", default="0/1", help="K/M: run every M-th case from K")
     ap.add_argument("--out", default="experiments/results/device/runs")
     a = ap.parse_args(argv)
@@ -92,7 +95,8 @@ def main(argv=None) -> int:
     plans = [int(p) for p in a.plans.split(",")]
     k, m = (int(v) for v in a.only.split("/"))
     points = parse_points(a.points) if a.study == "points" else ()
-    todo = cases(a.study, strengths, plans, a.time, a.config, a.cohesion, a.pulp_cohesion, a.pulp_drain, points)[k::m]
+    todo = cases(a.study, strengths, plans, a.time, a.config, a.cohesion, a.pulp_cohesion, a.pulp_drain, points,
+                 a.pulp_drain_exponent)[k::m]
     campaign(todo, a.out)
     return 0
 

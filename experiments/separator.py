@@ -54,6 +54,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--pulp-drain", type=float, default=None,
                     help="m: pulp (with --pulp-cohesion) sieves when within this of the screen over a hole, "
                          "its juice draining through the layer on the screen (default: the config's sieve tolerance)")
+    ap.add_argument("--pulp-drain-exponent", type=float, default=None,
+                    help="beta: the drain depth grows as the bed's normal acceleration (g + omega^2 R) to this power, "
+                         "equal to --pulp-drain at the centre speed (separator.drain_depth; default: the model's)")
     ap.add_argument("--scratch-scale", type=float, default=None,
                     help="N, Weibull scale F0 of the scratch rule (default: the model's)")
     ap.add_argument("--model", choices=("calibrated", "uncalibrated"), default="calibrated",
@@ -66,7 +69,7 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-MODEL_OPTIONS = ("flesh_strength", "pulp_cohesion", "pulp_drain", "scratch_scale")
+MODEL_OPTIONS = ("flesh_strength", "pulp_cohesion", "pulp_drain", "pulp_drain_exponent", "scratch_scale")
 
 
 def case_of(a):

@@ -79,3 +79,49 @@ def test_a_missing_or_bad_model_file_is_a_config_error(tmp_path):
     bad.write_text('{"flesh_strength": -1, "pulp_cohesion": 0, "pulp_drain": 0.01, "scratch_scale": 1, "source": {}}')
     with pytest.raises(ConfigError, match="flesh_strength"):
         calibration.calibrated_model(bad)
+
+
+def _speed_record(speed, plan, g1, beta=None, drain=0.01068, gap=3.0):
+    d = {"speed_rpm": speed, "gap_mm": gap, "angle_deg": 5.0, "plan": plan, "pulp_drain_m": drain}
+    if beta is not None:
+        d["pulp_drain_exponent"] = beta
+    return {"name": f"A{speed}_p{plan}_b{beta}", "design": d, "G1_product": g1}
+
+
+def test_paper_speed_effect_is_table8s_A_contrast():
+    """(2.63 + 4.80 + 3.59 + 3.05) / 4 - (7.55 + 12.20 + 9.37 + 8.68) / 4 = -5.9325 points (Table 8
+    runs 1-8), and the pairs at equal (B, C) are the four differences."""
+    p = calibration.paper_speed_effect()
+    assert p["effect_pct"] == pytest.approx((2.63 + 4.80 + 3.59 + 3.05) / 4 - (7.55 + 12.20 + 9.37 + 8.68) / 4, abs=1e-12)
+    assert sorted(p["pairs_pct"]) == pytest.approx(sorted([2.63 - 7.55, 4.80 - 12.20, 3.59 - 9.37, 3.05 - 8.68]), abs=1e-12)
+
+
+def test_speed_effects_pair_by_plan_and_drop_what_does_not_belong():
+    """A plan run at one end only, another gap, another drain depth and a record without G1 drop
+    out; a record without an exponent counts as beta 0 (the fixed depth)."""
+    recs = [_speed_record(70.0, 0, 3.0), _speed_record(150.0, 0, 8.0),  # beta 0 (no key)
+            _speed_record(70.0, 1, 1.0, 0.0), _speed_record(150.0, 1, 9.0, 0.0),
+            _speed_record(70.0, 2, 4.0),  # one end only
+            _speed_record(150.0, 0, 50.0, gap=1.0), _speed_record(150.0, 0, 50.0, drain=0.014),
+            dict(_speed_record(150.0, 3, None), G1_product=None), _speed_record(70.0, 3, 2.0),
+            _speed_record(70.0, 0, 10.0, 1.0), _speed_record(150.0, 0, 4.0, 1.0)]
+    e = calibration.speed_effects(recs, 0.01068)
+    assert sorted(e) == [0.0, 1.0]
+    assert e[0.0]["plans"] == [0, 1] and e[0.0]["effect"] == [5.0, 8.0]
+    assert e[1.0] == {"plans": [0], "G1_lo": [10.0], "G1_hi": [4.0], "effect": [-6.0]}
+
+
+def test_drain_exponent_secant_lands_on_the_root_of_a_linear_response():
+    """Speed effect = 7 - 13 beta (+- a plan offset that cancels in the mean): the secant from
+    beta 0 and 1 must give beta = (7 - target) / 13 exactly, with se from the plans' scatter."""
+    target = calibration.paper_speed_effect()["effect_pct"]
+    recs = []
+    for beta in (0.0, 1.0):
+        for plan, off in enumerate((-1.0, 0.0, 1.0)):
+            recs += [_speed_record(70.0, plan, 5.0, beta), _speed_record(150.0, plan, 5.0 + 7.0 - 13.0 * beta + off, beta)]
+    c = calibration.drain_exponent(recs, 0.01068)
+    assert c["value"] == pytest.approx((7.0 - target) / 13.0, abs=1e-12)
+    assert c["current"] == 1.0 and c["slope_pct_per_unit"] == pytest.approx(-13.0, abs=1e-12)
+    assert c["se"] == pytest.approx(1.0 / np.sqrt(3) / 13.0, rel=1e-12)
+    with pytest.raises(ConfigError, match="two or more drain exponents"):
+        calibration.drain_exponent([r for r in recs if r["design"]["pulp_drain_exponent"] == 0.0], 0.01068)

@@ -6,6 +6,7 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 import dataclasses  # noqa: E402
+import math  # noqa: E402
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
@@ -98,3 +99,69 @@ def test_pulp_drains_through_the_layer_on_the_screen_flesh_does_not():
     np.testing.assert_array_equal(np.asarray(sieve_stage(none, parts, group)), [False, False, False])
     with pytest.raises(ConfigError, match="config.pulp_drain"):
         dataclasses.replace(SLICE_CLOSED, pulp_drain=3.56e-3).validate()  # needs pulp_cohesion
+
+
+def _drain_params(speed, beta, drain=10.68e-3):
+    from jaxdem.device.geometry import device_walls, make_design
+    from jaxdem.device.separator import device_params
+    mats = with_pulp(paper_materials(dtype=F64), 0.0)
+    dims = REDUCED.dims
+    cfg = dataclasses.replace(REDUCED, name="drain-test", pulp_cohesion=0.0, pulp_drain=drain,
+                              pulp_drain_exponent=beta).validate()
+    design = make_design(speed, 3.0, 5.0, dims, F64)
+    return device_params(design, dims, mats, device_walls(design, dims, mats, dtype=F64), cfg, F64)
+
+
+@pytest.mark.parametrize("beta", [0.0, 0.5, 1.0, 2.7])
+def test_drain_depth_is_the_calibrated_depth_at_the_reference_speed_whatever_beta(beta):
+    """The calibration at the centre stays valid bit for bit: D(omega_c) = D_c for every beta."""
+    from jaxdem.device.separator import drain_depth
+    assert float(drain_depth(_drain_params(110.0, beta))) == 10.68e-3
+
+
+@pytest.mark.parametrize("speed", [70.0, 150.0])
+def test_drain_depth_grows_with_the_beds_normal_acceleration(speed):
+    """D = D_c [(g + w^2 R_s) / (g + w_c^2 R_s)]^beta against the formula evaluated by hand
+    (R_s = 0.15 m, w = 2 pi A / 60), and beta = 0 is the fixed depth at any speed."""
+    from jaxdem.device.separator import GRAVITY, drain_depth
+    rs = REDUCED.dims.screen_radius
+    a = lambda rpm: GRAVITY + (2 * math.pi * rpm / 60) ** 2 * rs
+    for beta in (0.0, 1.0, 2.0):
+        want = 10.68e-3 * (a(speed) / a(110.0)) ** beta
+        np.testing.assert_allclose(float(drain_depth(_drain_params(speed, beta))), want, rtol=1e-13)
+    assert float(drain_depth(_drain_params(speed, 0.0))) == 10.68e-3
+    # Darcy (beta 1) at the paper's ends: 6.42 mm at 70 r/min, 16.83 mm at 150
+    np.testing.assert_allclose(float(drain_depth(_drain_params(speed, 1.0))),
+                               {70.0: 6.4230e-3, 150.0: 16.8289e-3}[speed], rtol=1e-4)
+
+
+def test_drain_depth_has_its_analytic_derivative_in_speed_and_beta():
+    """grad reaches the design's speed and beta through the drain depth: dD/dA = D beta 2 w R_s
+    (dw/dA) / a and dD/dbeta = D ln(a / a_c), to 1e-10."""
+    from jaxdem.device.separator import GRAVITY, drain_depth
+    from jaxdem.pytree import replace
+    dp = _drain_params(150.0, 1.3)
+    rs = REDUCED.dims.screen_radius
+
+    def d_of(speed, beta):
+        return drain_depth(replace(dp, design=replace(dp.design, speed=speed), pulp_drain_exponent=beta))
+
+    gA, gb = jax.grad(d_of, argnums=(0, 1))(jnp.asarray(150.0, F64), jnp.asarray(1.3, F64))
+    w, dw = 2 * math.pi * 150 / 60, 2 * math.pi / 60
+    a, ac = GRAVITY + w * w * rs, GRAVITY + (2 * math.pi * 110 / 60) ** 2 * rs
+    D = 10.68e-3 * (a / ac) ** 1.3
+    np.testing.assert_allclose(float(gA), D * 1.3 * 2 * w * dw * rs / a, rtol=1e-10)
+    np.testing.assert_allclose(float(gb), D * math.log(a / ac), rtol=1e-10)
+
+
+@pytest.mark.parametrize("field,value,match", [
+    ("pulp_drain_exponent", -0.1, r"pulp_drain_exponent: must be in \[0, 4"),
+    ("pulp_drain_exponent", 4.5, r"pulp_drain_exponent: must be in \[0, 4"),
+    ("pulp_drain_speed", 0.0, r"pulp_drain_speed: must be in \(0, 600"),
+])
+def test_drain_exponent_options_are_checked(field, value, match):
+    cfg = dataclasses.replace(REDUCED, pulp_cohesion=0.0, pulp_drain=0.01, **{field: value})
+    with pytest.raises(ConfigError, match=match):
+        cfg.validate()
+    with pytest.raises(ConfigError, match="needs pulp_drain"):
+        dataclasses.replace(REDUCED, pulp_cohesion=0.0, pulp_drain_exponent=1.0).validate()

@@ -288,3 +288,41 @@ def test_budget_counts_runs_within_ten_minutes_and_lists_the_run_alone():
     text = "\n".join(budget_lines(b))
     assert "2 of 3 within 600 s" in text and "355 s in all" in text and "110 r/min, 3 mm, 5 deg, plan 0" in text
     assert budget_section([], []) is None
+
+
+def test_drain_model_section_calibrates_beta_and_predicts_table8_with_it():
+    """Fixed-depth runs at Table 8's 12 edge settings off by +3 points; at beta 1 the settings at 70
+    and 150 r/min are run again, exactly on Table 8, while the four at 110 r/min are the fixed-depth
+    runs themselves (D = D_c there): RMSE 3 at beta 0 and sqrt(4 x 9 / 12) at beta 1. The speed
+    ends give effects +7 (beta 0) and -6 (beta 1), so beta 1 is the level nearest Table 8's -5.93
+    and the secant's next beta is 1 - (0.0675 / 13). A beta-0 check run off 110 r/min and a run at
+    another drain depth stay out."""
+    rows = [t for t in report._table8_rows() if any(t["coded"])]
+    recs = [_pulp_rec(110, 3, 5, p, g, loads=[0.0, 1e3]) for p, g in enumerate((4.0, 5.0, 6.0))]
+    recs += [_pulp_rec(*t["design"], 0, t["G1"] + 3.0, loads=[0.0, 1e3]) for t in rows]
+
+    def beta_rec(a, b, c, plan, g1, beta, drain=0.01068):
+        r = _pulp_rec(a, b, c, plan, g1, loads=[0.0, 1e3])
+        return dict(r, name=r["name"] + f"b{beta}{drain}",
+                    design=dict(r["design"], pulp_drain_exponent=beta, pulp_drain_m=drain))
+    checks = []
+    for p in range(3):
+        checks += [beta_rec(70, 3, 5, p, 3.0 + p, 0.0), beta_rec(150, 3, 5, p, 10.0 + p, 0.0),
+                   beta_rec(70, 3, 5, p, 10.0 + p, 1.0), beta_rec(150, 3, 5, p, 4.0 + p, 1.0)]
+    checks += [beta_rec(*t["design"], 0, t["G1"], 1.0) for t in rows if t["coded"][0] != 0]
+    checks += [beta_rec(*rows[0]["design"], 0, 99.0, 0.0), beta_rec(*rows[0]["design"], 1, 99.0, 1.0, drain=0.014)]
+    model = report.provisional_model(recs)
+    scale = report.sections(recs)["calibration"]["scratch"]["value"]
+    sec = report.drain_model_section(recs, checks, model, scale)
+    c = sec["calibration"]
+    assert [L["beta"] for L in c["levels"]] == [0.0, 1.0]
+    assert [L["effect_mean"] for L in c["levels"]] == pytest.approx([7.0, -6.0], abs=1e-12)
+    assert sec["beta"] == 1.0 and c["value"] == pytest.approx(1.0 + (c["target_pct"] + 6.0) / -13.0, abs=1e-12)
+    assert sec["runs_off_reference"] == 8 and sec["drain_mm"][110.0] == 10.68
+    assert sec["fixed"]["rmse_G1"] == pytest.approx(3.0, abs=1e-12)
+    assert sec["prediction"]["rmse_G1"] == pytest.approx(math.sqrt(3.0), abs=1e-12)
+    assert sec["prediction"]["points_run_G1"] == 12
+    md = "\n".join(report.drain_model_lines(sec))
+    assert "## Extension: drainage that grows with the bed's normal acceleration" in md
+    assert "| RMSE against Table 8 (points) | 3.00 | 1.73 |" in md
+    assert report.drain_model_section(recs, [], model, scale)["calibration"] is None

@@ -36,6 +36,8 @@ BAD = [
     (["--cohesion-scale", "-1"], "cohesion_scale"),
     (["--pulp-cohesion", "-1"], "pulp_cohesion"),
     (["--pulp-cohesion", "0", "--pulp-drain", "-1"], "pulp_drain"),
+    (["--pulp-drain-exponent", "-0.5"], "pulp_drain_exponent"),
+    (["--pulp-drain-exponent", "5"], "pulp_drain_exponent"),
     (["--scratch-scale", "-1"], "scratch_scale"),
     (["--scratch-scale", "0", "--model", "uncalibrated"], "scratch_scale"),
 ]

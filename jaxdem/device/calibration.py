@@ -124,6 +124,7 @@ class CalibratedModel:
     pulp_drain: float
     scratch_scale: float
     source: dict
+    pulp_drain_exponent: float = 0.0  # beta of separator.drain_depth (0: one depth at every speed)
 
     def check(self) -> "CalibratedModel":
         for name in ("flesh_strength", "pulp_drain", "scratch_scale"):
@@ -132,6 +133,8 @@ class CalibratedModel:
                 raise ConfigError(f"calibrated model: {name} must be finite and > 0, got {v!r}")
         if not (math.isfinite(self.pulp_cohesion) and self.pulp_cohesion >= 0):
             raise ConfigError(f"calibrated model: pulp_cohesion must be >= 0, got {self.pulp_cohesion!r}")
+        if not (isinstance(self.pulp_drain_exponent, (int, float)) and 0 <= self.pulp_drain_exponent <= 4):
+            raise ConfigError(f"calibrated model: pulp_drain_exponent must be in [0, 4], got {self.pulp_drain_exponent!r}")
         return self
 
 
@@ -162,3 +165,70 @@ def adopt(calibration: dict, model: dict) -> CalibratedModel:
                           "levels_m": [L["pulp_drain_m"] for L in d["levels"]]},
                 "scratch": {"se_N": f["se"], "runs": f["runs"], "target_pct": f["target_pct"]},
                 "target_G1_pct": d["target_pct"], "method": "device.calibration (secant on D, Newton on F0)"}).check()
+
+
+#: The speed ends (r/min) at which the drain exponent is calibrated, on the centre line (3 mm, 5 deg).
+SPEED_ENDS = (70.0, 150.0)
+
+
+def paper_speed_effect() -> dict:
+    """Table 8's effect of A on G1 (points): the mean over its four A = +1 runs minus the mean
+    over its four A = -1 runs, which in a Box-Behnken design is 2 b_A of the quadratic fit, i.e.
+    the fit's G1(150, 3, 5) - G1(70, 3, 5) (the squared terms cancel). ``pairs`` are the four
+    differences at equal (B, C), whose scatter is the paper's own interaction with B and C."""
+    from .report import _table8_rows
+    rows = _table8_rows()
+    by = {r["coded"]: r["G1"] for r in rows}
+    pairs = [by[(1.0, b, c)] - by[(-1.0, b, c)] for (a, b, c) in by if a == -1.0]
+    hi = [r["G1"] for r in rows if r["coded"][0] > 0]
+    lo = [r["G1"] for r in rows if r["coded"][0] < 0]
+    return {"effect_pct": float(np.mean(hi) - np.mean(lo)), "pairs_pct": [float(p) for p in pairs],
+            "pairs_sd_pct": float(np.std(pairs, ddof=1)), "speeds_rpm": list(SPEED_ENDS)}
+
+
+def speed_effects(records, drain_m: float, keep=lambda r: True, gap: float = 3.0, angle: float = 5.0) -> dict:
+    """{beta: {"plans", "G1_lo", "G1_hi", "effect"}} from the records ``keep`` accepts at the speed
+    ends ``SPEED_ENDS`` on the line (gap, angle) with drain depth ``drain_m`` at the centre: per
+    mixture plan run at both ends, G1(150) - G1(70) (hard G1, product basis), paired by plan (the
+    same feed sequence at both speeds). beta is the record's ``pulp_drain_exponent`` (0 where the
+    record predates it: the fixed depth)."""
+    by: dict = {}
+    for r in records:
+        d = r["design"]
+        if (d["gap_mm"], d["angle_deg"]) != (gap, angle) or d["speed_rpm"] not in SPEED_ENDS:
+            continue
+        if d.get("pulp_drain_m") != drain_m or r.get("G1_product") is None or not keep(r):
+            continue
+        beta = float(d.get("pulp_drain_exponent") or 0.0)
+        by.setdefault(beta, {}).setdefault(int(d["plan"]), {})[d["speed_rpm"]] = float(r["G1_product"])
+    out = {}
+    for beta, plans in sorted(by.items()):
+        both = sorted(p for p, v in plans.items() if len(v) == 2)
+        if both:
+            lo, hi = SPEED_ENDS
+            out[beta] = {"plans": both, "G1_lo": [plans[p][lo] for p in both], "G1_hi": [plans[p][hi] for p in both],
+                         "effect": [plans[p][hi] - plans[p][lo] for p in both]}
+    return out
+
+
+def drain_exponent(records, drain_m: float, keep=lambda r: True) -> dict:
+    """Secant step for beta (``separator.drain_depth``) on the plan means of the speed effect
+    G1(150) - G1(70) at 3 mm, 5 deg (``speed_effects``) towards the paper's (``paper_speed_effect``),
+    stopped when the step is inside the standard error of beta. Only A moves D (D = D_c at the
+    centre speed whatever beta), so one condition -- the speed effect on the centre line -- sets
+    beta, and every B and C effect, interaction and Table 8 point off that line is a prediction.
+    ConfigError with fewer than two beta levels."""
+    paper = paper_speed_effect()
+    by = speed_effects(records, drain_m, keep)
+    if len(by) < 2:
+        raise ConfigError(f"records: need both speed ends at two or more drain exponents, got {sorted(by)}")
+    levels = [calibrate.level(b, v["effect"]) for b, v in by.items()]
+    step = calibrate.secant_step(levels, paper["effect_pct"])
+    it = step.history[0]
+    return {"parameter": "pulp_drain_exponent", "value": step.x, "se": step.se, "target_pct": paper["effect_pct"],
+            "paper": paper, "current": it.x, "step": it.step, "converged": step.converged,
+            "slope_pct_per_unit": it.slope, "pulp_drain_m": drain_m,
+            "levels": [{"beta": L.x, "effect_mean": L.mean, "effect_se": L.se, "plans": L.n,
+                        "G1_lo_mean": float(np.mean(by[L.x]["G1_lo"])), "G1_hi_mean": float(np.mean(by[L.x]["G1_hi"])),
+                        **by[L.x]} for L in levels],
+            "method": "secant on plan means of the paired speed effect of hard G1, stop when |step| <= se(beta)"}

@@ -668,9 +668,11 @@ def rsm_lines(rs: dict | None) -> list[str]:
     return lines
 
 
-def markdown(records, figures: dict | None = None, speed_bed: dict | None = None, budget: dict | None = None) -> str:
+def markdown(records, figures: dict | None = None, speed_bed: dict | None = None, budget: dict | None = None,
+             drain_model: dict | None = None) -> str:
     """The report text; every number comes from ``records``, ``speed_bed`` (``speed_bed_section``),
-    ``budget`` (``budget_section``) or the packaged paper tables."""
+    ``budget`` (``budget_section``), ``drain_model`` (``drain_model_section``) or the packaged
+    paper tables."""
     sec = sections(records)
     pc = sec["paper"]
     m8, sd8, n8 = _stats(pc["table8_G1"])
@@ -739,6 +741,7 @@ def markdown(records, figures: dict | None = None, speed_bed: dict | None = None
         lines += speed_bed_lines(speed_bed, broken_share(_at_model(records, model) if model else records,
                                                           [r["speed_rpm"] for r in speed_bed["rows"]]))
         lines += drain_lines(speed_bed.get("drain", []))
+    lines += drain_model_lines(drain_model)
     if sec.get("sensitivity"):
         lines += ["", "## Sensitivity: Table 3's flesh cohesion (JKR surface energy of flesh-flesh and seed-flesh)", "",
                   "| x Table 3 | sigma_c (Pa) | plan | G1 product % | G2 % | same run with Table 3: G1 % | G2 % |",
@@ -1007,6 +1010,113 @@ def budget_lines(b: dict | None) -> list[str]:
     return lines
 
 
+def _exponent(r) -> float:
+    """A record's drain exponent beta (0 where it predates the option: the fixed depth)."""
+    return float(r["design"].get("pulp_drain_exponent") or 0.0)
+
+
+def drain_model_section(records, checks, model: dict | None, scale: float | None) -> dict | None:
+    """The drainage extension (``separator.drain_depth``): beta calibrated on the speed effect at
+    3 mm, 5 deg (``calibration.drain_exponent`` over the speed checks' fixed-depth runs and the
+    ``checks`` records, ``checks/drain_exponent/``), then Table 8 predicted with the measured beta
+    nearest the target: the settings at 110 r/min from the production records (D = D_c there
+    whatever beta, so they are the extended model's runs bit for bit) and the settings at 70 and
+    150 r/min from ``checks`` at that beta; ``prediction_section`` and ``rsm_section`` on that set,
+    beside the same on the fixed-depth records. None without a model, a scale or two beta levels."""
+    if model is None or scale is None or model.get("pulp_drain_m") is None:
+        return None
+    from ..errors import ConfigError
+    from . import calibration as cal
+    same = lambda r: _model(r) == (model["strength_Pa"], model["pulp_cohesion"], model["pulp_drain_m"])
+    try:
+        c = cal.drain_exponent(list(records) + list(checks), model["pulp_drain_m"], keep=same)
+    except ConfigError as e:
+        return {"calibration": None, "reason": str(e)}
+    beta = c["current"]
+    from .separator import PRODUCTION
+    ref = PRODUCTION.pulp_drain_speed
+    settings = {t["design"] for t in _table8_rows()}
+    at_ref = [r for r in _at_model(records, model) if design_of(r)[0] == ref and design_of(r) in settings]
+    off = [r for r in checks if _production(r) and same(r) and _exponent(r) == beta and design_of(r) in settings
+           and design_of(r)[0] != ref]
+    ext = at_ref + off
+    fixed = prediction_section(records, model, scale)
+    pred = prediction_section(ext, model, scale)
+    speeds = {a: float(1e3 * model["pulp_drain_m"] * (_bed_accel(a) / _bed_accel(ref)) ** beta) for a in (70.0, ref, 150.0)}
+    return {"calibration": c, "beta": beta, "reference_rpm": ref, "drain_mm": speeds,
+            "runs_off_reference": len(off), "prediction": pred, "fixed": fixed,
+            "rsm": rsm_section(ext, model, scale), "rsm_fixed": rsm_section(records, model, scale)}
+
+
+def _bed_accel(rpm: float) -> float:
+    from .separator import GRAVITY, PRODUCTION
+    return GRAVITY + (2 * math.pi * rpm / 60) ** 2 * PRODUCTION.dims.screen_radius
+
+
+def drain_model_lines(sec: dict | None) -> list[str]:
+    """The report's lines for ``drain_model_section``."""
+    if not sec:
+        return []
+    lines = ["", "## Extension: drainage that grows with the bed's normal acceleration", ""]
+    c = sec.get("calibration")
+    if c is None:
+        return lines + [f"Not calibrated: {sec.get('reason')}"]
+    p = c["paper"]
+    lines += ["The fixed drain depth D_c lets pulp sieve only within a set distance of the screen, whatever presses "
+              "its juice through the seed layer. The extension (`separator.drain_depth`): "
+              "D = D_c [(g + w² R_s) / (g + w_c² R_s)]^beta, the bed's largest normal acceleration on the screen "
+              f"(the bed turns with the roller) normalised at the speed D_c was calibrated at ({sec['reference_rpm']:g} "
+              "r/min), so every run at that speed is unchanged bit for bit. Darcy flow through a layer of fixed "
+              "permeability gives beta = 1. beta is set on one condition: the paper's speed effect on the centre line, "
+              f"Table 8's A contrast {_fmt(p['effect_pct'])} points (= G1(150, 3, 5) - G1(70, 3, 5) of its quadratic "
+              f"fit; its four equal-(B, C) pairs {', '.join(_fmt(v) for v in p['pairs_pct'])}, sd {_fmt(p['pairs_sd_pct'])}).",
+              "", "| beta | plans | G1 at 70 r/min % | G1 at 150 r/min % | speed effect (points) | se |",
+              "|---|---|---|---|---|---|"]
+    for L in c["levels"]:
+        lines.append(f"| {L['beta']:g} | {L['plans']} | {_fmt(L['G1_lo_mean'])} | {_fmt(L['G1_hi_mean'])} | "
+                     f"{_fmt(L['effect_mean'])} | {_fmt(L['effect_se'])} |")
+    lines += ["", f"Secant (paired by plan, the step stops within se(beta)): next beta {_fmt(c['value'], 3)} "
+                  f"(se {_fmt(c['se'], 3)}), from the measured level nearest the target, beta {c['current']:g} "
+                  f"({'converged' if c['converged'] else 'not converged: the step exceeds se(beta)'}). "
+                  f"At beta {sec['beta']:g}: D = {', '.join(f'{v:.2f} mm at {a:g}' for a, v in sec['drain_mm'].items())} r/min."]
+    pr, fx = sec["prediction"], sec["fixed"]
+    if pr is None or fx is None:
+        return lines
+    lines += ["", f"Table 8 predicted with beta {sec['beta']:g} (settings at 70 and 150 r/min run with it: "
+                  f"{sec['runs_off_reference']} runs; at 110 r/min the production runs), against the fixed depth (beta 0):",
+              "", "| run | A | B | C | Table 8 G1 % | beta 0 G1 % (plans) | "
+                  f"beta {sec['beta']:g} G1 % (plans) |", "|---|---|---|---|---|---|---|"]
+    by0 = {q["run"]: q for q in fx["points"]}
+    for q in pr["points"]:
+        q0 = by0[q["run"]]
+        a, b, cc = q["design"]
+        lines.append(f"| {q['run']} | {a:g} | {b:g} | {cc:g} | {_fmt(q['paper_G1'])} | {_fmt(q0['G1'][0])} ({q0['n']}) | "
+                     f"{_fmt(q['G1'][0])} ({q['n']}) |")
+    lines += ["", "| G1 over Table 8's 12 edge settings | beta 0 | beta " + f"{sec['beta']:g} |", "|---|---|---|",
+              f"| settings run | {fx['points_run_G1']} | {pr['points_run_G1']} |",
+              f"| RMSE against Table 8 (points) | {_fmt(fx['rmse_G1'])} | {_fmt(pr['rmse_G1'])} |",
+              f"| Spearman rho against Table 8 | {_fmt(fx['spearman_G1'])} | {_fmt(pr['spearman_G1'])} |"]
+    e0 = {e["effect"]: e for e in fx["effects_G1"]}
+    lines += ["", "| G1 effect | Table 8 | beta 0 (verdict) | beta " + f"{sec['beta']:g} (verdict) |", "|---|---|---|---|"]
+    for e in pr["effects_G1"]:
+        f0 = e0[e["effect"]]
+        lines.append(f"| {e['effect']} | {_fmt(e['paper'])} | {_fmt(f0['sim'])} ({f0['verdict']}) | "
+                     f"{_fmt(e['sim'])} ({e['verdict']}) |")
+    lines += ["", "Effects are Box-Behnken contrasts over the edge settings with se from the centre's plan-to-plan "
+                  "sd; A is the calibrated one (on the centre line, not on these settings), B, C and AB are predictions."]
+    rs, r0 = sec.get("rsm"), sec.get("rsm_fixed")
+    if rs and rs.get("fitted") and r0 and r0.get("fitted"):
+        o, o0, pp = rs["optimum"], r0["optimum"], rs["paper_optimum"]
+        lines += ["", "| RSM optimum (desirability, both minimised) | A (r/min) | B (mm) | C (deg) | G1 % | G2 % | G1 model p |",
+                  "|---|---|---|---|---|---|---|",
+                  f"| beta 0 | {_fmt(o0['A'])} | {_fmt(o0['B'])} | {_fmt(o0['C'])} | {_fmt(o0['G1'])} | {_fmt(o0['G2'])} | "
+                  f"{_fmt(r0['models']['G1']['p_model'], 3)} |",
+                  f"| beta {sec['beta']:g} | {_fmt(o['A'])} | {_fmt(o['B'])} | {_fmt(o['C'])} | {_fmt(o['G1'])} | {_fmt(o['G2'])} | "
+                  f"{_fmt(rs['models']['G1']['p_model'], 3)} |",
+                  f"| paper | {_fmt(pp['A'])} | {_fmt(pp['B'])} | {_fmt(pp['C'])} | | | |"]
+    return lines
+
+
 def figures(records, out_dir) -> dict:
     """PNG figures from the records: G1 against strength, flesh passage over time (Figure 12
     analogue), the sweeps with error bars. Returns {title: file name}."""
@@ -1134,10 +1244,15 @@ def write(run_dir, out_dir) -> Path:
         speed_bed["drain"] = drain_sensitivity(load(Path(out_dir) / "checks" / "speed"))
     model = provisional_model(records)
     budget = budget_section(_at_model(records, model) if model else [], load(Path(out_dir) / "checks" / "timing"))
-    path.write_text(markdown(records, figs, speed_bed, budget))
     sec = sections(records)
+    scratch = sec["calibration"].get("scratch")
+    drain_model = drain_model_section(records, load(Path(out_dir) / "checks" / "speed") +
+                                      load(Path(out_dir) / "checks" / "drain_exponent"), model,
+                                      scratch["value"] if scratch else None)
+    path.write_text(markdown(records, figs, speed_bed, budget, drain_model))
     sec["speed_bed"] = speed_bed
     sec["budget"] = budget
+    sec["drain_model"] = strict_json(drain_model) if drain_model else None
     (Path(out_dir) / "report_data.json").write_text(json.dumps(sec, indent=1, allow_nan=False))
     rs = sec.get("rsm")
     if rs and rs["fitted"]:

@@ -19,7 +19,7 @@ import numpy as np
 from .. import mixture as mixture_mod
 from . import io as dio
 from .outcomes import outcomes_numpy, seed_loads
-from .separator import (CONFIGS, SeparatorConfig, build_separator, device_params_of, perforated_area, run,
+from .separator import (CONFIGS, SeparatorConfig, build_separator, device_params_of, drain_depth, perforated_area, run,
                         whole_segment_steps)
 
 #: Samples of the time series kept in a run's JSON (the Figure 12 analogue).
@@ -41,6 +41,7 @@ class Case:
     cohesion_scale: float | None = None  # x the JKR surface energy of flesh-flesh and seed-flesh (None: Table 3)
     pulp_cohesion: float | None = None  # broken flesh's JKR x Table 3's (None: the config's)
     pulp_drain: float | None = None  # m, pulp drains from this far off the screen (None: the config's)
+    pulp_drain_exponent: float | None = None  # beta of separator.drain_depth (None: the config's)
     scratch_scale: float | None = None  # N, Weibull scale F0 (None: the config's)
 
     @property
@@ -50,8 +51,10 @@ class Case:
         j = "" if self.cohesion_scale is None else f"_jkr{self.cohesion_scale:g}"
         u = "" if self.pulp_cohesion is None else f"_pulp{self.pulp_cohesion:g}"
         w = "" if self.pulp_drain is None else f"_drain{1e3 * self.pulp_drain:g}mm"
+        # beta 0 is the fixed depth every earlier record ran with: no suffix, the same name
+        b = f"_beta{self.pulp_drain_exponent:g}" if self.pulp_drain_exponent else ""
         f = "" if self.scratch_scale is None else f"_F{self.scratch_scale:.4g}N"
-        return f"{self.config}_A{self.speed:g}_B{self.gap:g}_C{self.angle:g}_p{self.plan}{s}{t}{j}{u}{w}{f}"
+        return f"{self.config}_A{self.speed:g}_B{self.gap:g}_C{self.angle:g}_p{self.plan}{s}{t}{j}{u}{w}{b}{f}"
 
 
 def _bond_count(system) -> int:
@@ -116,6 +119,8 @@ def run_case(case: Case, config: SeparatorConfig | None = None, out: str | Path 
         cfg = dataclasses.replace(cfg, pulp_cohesion=float(case.pulp_cohesion))
     if case.pulp_drain is not None:
         cfg = dataclasses.replace(cfg, pulp_drain=float(case.pulp_drain))
+    if case.pulp_drain_exponent is not None:
+        cfg = dataclasses.replace(cfg, pulp_drain_exponent=float(case.pulp_drain_exponent))
     if case.scratch_scale is not None:
         cfg = dataclasses.replace(cfg, scratch_scale=float(case.scratch_scale))
     dio.check_run_options(time=case.time, snapshot_every=snapshot_every, flesh_strength=case.flesh_strength,
@@ -171,11 +176,14 @@ def run_case(case: Case, config: SeparatorConfig | None = None, out: str | Path 
                           "reallocations": reallocations,
                           "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
                           "device": str(jax.devices()[0])}
+    sep_dp = device_params_of(sep.system)
     design = {"speed_rpm": case.speed, "gap_mm": case.gap, "angle_deg": case.angle, "plan": case.plan,
               "time_s": t_run, "flesh_strength_Pa": case.flesh_strength,
               "flesh_shear_strength_Pa": case.flesh_shear_strength, "g1_basis": cfg.g1_basis,
               "cohesion_scale": case.cohesion_scale, "pulp_cohesion": cfg.pulp_cohesion,
-              "pulp_drain_m": cfg.pulp_drain}
+              "pulp_drain_m": cfg.pulp_drain, "pulp_drain_exponent": cfg.pulp_drain_exponent,
+              "pulp_drain_speed_rpm": cfg.pulp_drain_speed,
+              "pulp_drain_depth_m": None if sep_dp.pulp_drain is None else float(drain_depth(sep_dp))}
     k = max(1, len(series["time"]) // SERIES_SAMPLES)
     doc = {"name": case.name, "design": design, "config": cfg.name, **res,
            "bonds_total": _bond_count(sep.system),

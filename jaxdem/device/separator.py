@@ -82,13 +82,15 @@ from ..errors import ConfigError, SimulationError
 from ..materials import MaterialTable, effective_youngs, paper_materials, with_pulp
 from ..neighbours import search_positions
 from ..pytree import pytree_dataclass, replace, static_field
-from .geometry import Design, Dimensions, device_walls, in_chute, make_design, with_design
+from .geometry import MAX_SPEED_RPM, Design, Dimensions, device_walls, in_chute, make_design, with_design
 
 SEED_KIND, FLESH_KIND = 0, 1
 #: ``DeviceState.exit`` codes: where a sphere left. The seed outlet is called ``out`` throughout
 #: (the ``out_*`` counts, the records' ``out_kg``); the juice outlet ``juice``.
 INSIDE, JUICE_EXIT, OUT_EXIT = 0, 1, 2
 KINDS = ("seed", "flesh")
+GRAVITY = 9.81  # m/s^2, the separator's gravity (mixture.build's default, along -z)
+DRAIN_EXPONENT_MAX = 4.0  # beta of drain_depth: Darcy is 1; 4 bounds a calibration's search
 
 FULL_LENGTH = 1.150  # m, the paper's scraper length
 FULL_FEED_MASS = 10.0  # kg (section 2.4.1)
@@ -130,6 +132,10 @@ class SeparatorConfig:
     scratch_scale: float = damage_mod.DEFAULT_SCALE  # N, Weibull scale F0 of the scratch rule (to calibrate)
     pulp_cohesion: float | None = None  # broken flesh becomes pulp with this x Table 3's JKR (None: no pulp)
     pulp_drain: float | None = None  # m, pulp's juice drains from this far off the screen (None: sieve_tolerance)
+    # beta of drain_depth: D grows as the bed's normal acceleration (g + omega^2 R_s) to this power,
+    # normalised at pulp_drain_speed (where D was calibrated); 0: D is one fixed depth at every speed
+    pulp_drain_exponent: float = 0.0
+    pulp_drain_speed: float = 110.0  # r/min, the speed at which the drain depth is pulp_drain
 
     def validate(self):
         self.dims.validate()
@@ -158,6 +164,15 @@ class SeparatorConfig:
         if self.pulp_drain is not None and not (0 < self.pulp_drain < 0.02 and self.pulp_cohesion is not None):
             raise ConfigError(f"config.pulp_drain: must be in (0, 0.02) m, with pulp_cohesion set, or None; got "
                               f"{self.pulp_drain} (pulp_cohesion {self.pulp_cohesion})")
+        if not (0.0 <= self.pulp_drain_exponent <= DRAIN_EXPONENT_MAX):
+            raise ConfigError(f"config.pulp_drain_exponent: must be in [0, {DRAIN_EXPONENT_MAX}], got "
+                              f"{self.pulp_drain_exponent}")
+        if self.pulp_drain_exponent > 0 and self.pulp_drain is None:
+            raise ConfigError("config.pulp_drain_exponent: needs pulp_drain (the depth it scales) set, got "
+                              f"exponent {self.pulp_drain_exponent} without a drain depth")
+        if not (0.0 < self.pulp_drain_speed <= MAX_SPEED_RPM):
+            raise ConfigError(f"config.pulp_drain_speed: must be in (0, {MAX_SPEED_RPM}] r/min, got "
+                              f"{self.pulp_drain_speed}")
         if self.g1_basis not in G1_BASES:
             raise ConfigError(f"config.g1_basis: must be one of {G1_BASES}, got {self.g1_basis!r}")
         return self
@@ -237,7 +252,9 @@ class DeviceParams:
     scraper_walls: tuple = static_field(default=())
     steel_walls: tuple = static_field(default=())
     n_walls: int = static_field(default=0)  # W, walls of the system (the damage state's (N, W) overlaps)
-    pulp_drain: jnp.ndarray = None  # () m, pulp sieves within this of the screen (None: sieve_tolerance)
+    pulp_drain: jnp.ndarray = None  # () m, pulp sieves within this of the screen at pulp_drain_speed (None: sieve_tolerance)
+    pulp_drain_exponent: jnp.ndarray = None  # () beta of drain_depth (None with pulp_drain None)
+    pulp_drain_speed: jnp.ndarray = None  # () r/min, the speed at which drain_depth is pulp_drain
 
 
 @pytree_dataclass
@@ -376,12 +393,38 @@ def sieve_stage(dp: DeviceParams, p, group):
                                          dp.screen_radius, sieve_tolerance(dp, p.material))
 
 
+def bed_acceleration(speed_rpm, screen_radius):
+    """() m/s^2, the bed's largest normal acceleration on the screen over a revolution,
+    g + omega^2 R_s (at the bottom, where gravity adds to the centripetal load): the bed turns
+    with the roller (measured speed ratio 0.98-1.01, report "Why G1 rises with speed here")."""
+    omega = 2.0 * jnp.pi * speed_rpm / 60.0
+    return GRAVITY + omega ** 2 * screen_radius
+
+
+def drain_depth(dp: DeviceParams):
+    """() m, how far off the screen pulp's juice still drains at the design's speed:
+
+        D(omega) = D_c * [(g + omega^2 R_s) / (g + omega_c^2 R_s)]^beta
+
+    D_c (``pulp_drain``) is the depth at the reference speed omega_c (``pulp_drain_speed``, where
+    D_c was calibrated), beta (``pulp_drain_exponent``) one exponent to calibrate. The juice of
+    crushed flesh is pressed through the seed layer by the bed's weight under its normal
+    acceleration; Darcy flow through a layer of fixed permeability gives a flux proportional to that
+    head, beta = 1. beta = 0 is the fixed depth. At omega = omega_c the ratio is x / x of one
+    computation, so D = D_c exactly whatever beta. A leaf of ``dp.design`` (speed), so ``grad``
+    reaches it."""
+    a = bed_acceleration(dp.design.speed, dp.screen_radius)
+    a_c = bed_acceleration(dp.pulp_drain_speed, dp.screen_radius)
+    return dp.pulp_drain * (a / a_c) ** dp.pulp_drain_exponent
+
+
 def sieve_tolerance(dp: DeviceParams, material):
     """(N,) or () how far off the screen (m) a sphere over a hole still passes: the sieve's
-    tolerance, and for pulp with a drainage depth D set (``SeparatorConfig.pulp_drain``) D --
-    the juice of crushed flesh drains through what lies on the screen (the seed layer)."""
+    tolerance, and for pulp with a drainage depth set (``SeparatorConfig.pulp_drain``) the depth
+    ``drain_depth`` -- the juice of crushed flesh drains through what lies on the screen (the
+    seed layer)."""
     if dp.pulp_material >= 0 and dp.pulp_drain is not None:
-        return jnp.where(material == dp.pulp_material, dp.pulp_drain, dp.sieve_tolerance)
+        return jnp.where(material == dp.pulp_material, drain_depth(dp), dp.sieve_tolerance)
     return dp.sieve_tolerance
 
 
@@ -563,8 +606,11 @@ def device_params(design: Design, dims: Dimensions, materials: MaterialTable, wa
     f = lambda v: jnp.asarray(v, dtype)
     # the plan's scratch draws: one uniform per seed clump, from its own stream of the plan
     u = np.random.default_rng([int(plan), 0x5C7A]).random(max(int(n_seeds), 0))
-    drain = None if config.pulp_drain is None else f(config.pulp_drain)
+    drain = beta = drain_speed = None
+    if config.pulp_drain is not None:
+        drain, beta, drain_speed = f(config.pulp_drain), f(config.pulp_drain_exponent), f(config.pulp_drain_speed)
     return DeviceParams(design=design, outlet_x=f(dims.outlet_x), screen_radius=f(dims.screen_radius), pulp_drain=drain,
+                        pulp_drain_exponent=beta, pulp_drain_speed=drain_speed,
                         damage=damage_mod.damage_params(config.scratch_scale, dtype=dtype), scratch_u=f(u),
                         hole_radius=f(0.5 * dims.hole_diameter), sieve_tolerance=f(config.sieve_tolerance),
                         lost_margin=f(config.lost_margin), steel_estar=f(est), dims=dims,
