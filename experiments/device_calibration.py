@@ -1,10 +1,13 @@
 """Calibrate the device's free parameters at the centre from the committed run records and,
 with ``--adopt``, make them the production model's defaults (``jaxdem/data/calibrated_model.json``).
 
-    python -m experiments.device_calibration [--runs experiments/results/device/runs] [--adopt]
+    python -m experiments.device_calibration [--runs experiments/results/device/runs] [--drain-exponent] [--adopt]
 
 Prints the calibration (D by secant on the plan means of G1, F0 by Newton on the expected G2;
-``jaxdem.device.calibration``) as JSON.
+``jaxdem.device.calibration``) as JSON. ``--drain-exponent`` also calibrates beta of the drain
+depth's growth with the bed's acceleration on the speed effect at 3 mm, 5 deg
+(``calibration.drain_exponent``, over ``checks/speed`` and ``checks/drain_exponent`` next to the
+runs) and adopts it with the rest.
 """
 from __future__ import annotations
 
@@ -21,14 +24,24 @@ def main(argv=None) -> int:
     from jaxdem.device import calibration, report
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--runs", default="experiments/results/device/runs")
+    ap.add_argument("--drain-exponent", action="store_true",
+                    help="calibrate (and with --adopt, adopt) beta from the checks next to --runs")
     ap.add_argument("--adopt", action="store_true", help=f"write the result to {calibration.MODEL_FILE}")
     a = ap.parse_args(argv)
     records = report.load(a.runs)
     sec = report.sections(records)
     cal = sec["calibration"]
+    exponent = None
+    if a.drain_exponent:
+        from pathlib import Path
+        checks = Path(a.runs).parent / "checks"
+        dm = report.drain_model_section(records, report.load(checks / "speed") + report.load(checks / "drain_exponent"),
+                                        sec["provisional_model"], cal["scratch"]["value"] if cal.get("scratch") else None)
+        exponent = dm and dm.get("calibration")
+        cal = dict(cal, drain_exponent=exponent)
     print(json.dumps(cal, indent=1, allow_nan=False))
     if a.adopt:
-        m = calibration.adopt(cal, sec["provisional_model"])
+        m = calibration.adopt(cal, sec["provisional_model"], exponent)
         calibration.MODEL_FILE.write_text(json.dumps(dataclasses.asdict(m), indent=1, allow_nan=False) + "\n")
         print(calibration.MODEL_FILE, file=sys.stderr)
     return 0

@@ -66,9 +66,12 @@ def test_the_adopted_model_is_the_committed_calibration():
     from pathlib import Path
     data = json.loads((Path(__file__).resolve().parents[1] / "experiments" / "results" / "device" /
                        "report_data.json").read_text())
-    want = calibration.adopt(data["calibration"], data["provisional_model"])
     got = calibration.calibrated_model()
-    for k in ("flesh_strength", "pulp_cohesion", "pulp_drain", "scratch_scale"):
+    # beta adopted from the report's drain-model calibration, or the fixed depth (0)
+    exponent = (data.get("drain_model") or {}).get("calibration") if got.pulp_drain_exponent else None
+    assert exponent is not None or got.pulp_drain_exponent == 0.0
+    want = calibration.adopt(data["calibration"], data["provisional_model"], exponent)
+    for k in ("flesh_strength", "pulp_cohesion", "pulp_drain", "scratch_scale", "pulp_drain_exponent"):
         assert getattr(got, k) == pytest.approx(getattr(want, k), rel=1e-12), k
 
 
@@ -78,6 +81,10 @@ def test_a_missing_or_bad_model_file_is_a_config_error(tmp_path):
     bad = tmp_path / "bad.json"
     bad.write_text('{"flesh_strength": -1, "pulp_cohesion": 0, "pulp_drain": 0.01, "scratch_scale": 1, "source": {}}')
     with pytest.raises(ConfigError, match="flesh_strength"):
+        calibration.calibrated_model(bad)
+    bad.write_text('{"flesh_strength": 1, "pulp_cohesion": 0, "pulp_drain": 0.01, "scratch_scale": 1, "source": {}, '
+                   '"pulp_drain_exponent": -1}')
+    with pytest.raises(ConfigError, match="pulp_drain_exponent"):
         calibration.calibrated_model(bad)
 
 

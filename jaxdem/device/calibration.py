@@ -149,22 +149,31 @@ def calibrated_model(path: str | Path | None = None) -> CalibratedModel:
         raise ConfigError(f"calibrated model: cannot read {path}: {e}") from None
 
 
-def adopt(calibration: dict, model: dict) -> CalibratedModel:
+def adopt(calibration: dict, model: dict, exponent: dict | None = None) -> CalibratedModel:
     """The model to adopt from a report's ``calibration`` section and its provisional ``model``:
     D is the measured level nearest the target (the secant's current iterate: a model that has
     been run), whether or not the secant has converged -- ``source.drain`` records which, and the
-    secant's next D; F0 the Newton solution. ConfigError when a part is missing."""
+    secant's next D; F0 the Newton solution; with ``exponent`` (``drain_exponent``'s result) beta
+    likewise its measured level nearest the target (``source.drain_exponent``). ConfigError when a
+    part is missing."""
     d, f = calibration.get("drain"), calibration.get("scratch")
     if d is None or f is None:
         raise ConfigError(f"calibration: both D and F0 are needed, reasons: {calibration.get('reasons')}")
     depth = d["current"]
+    source = {"drain": {"secant_value_m": d["value"], "se_m": d["se"], "converged": d["converged"],
+                        "levels_m": [L["pulp_drain_m"] for L in d["levels"]]},
+              "scratch": {"se_N": f["se"], "runs": f["runs"], "target_pct": f["target_pct"]},
+              "target_G1_pct": d["target_pct"], "method": "device.calibration (secant on D, Newton on F0)"}
+    beta = 0.0
+    if exponent is not None:
+        beta = float(exponent["current"])
+        source["drain_exponent"] = {"secant_value": exponent["value"], "se": exponent["se"],
+                                    "converged": exponent["converged"], "target_speed_effect_pct": exponent["target_pct"],
+                                    "levels": [L["beta"] for L in exponent["levels"]],
+                                    "method": "device.calibration.drain_exponent (secant on the paired speed effect)"}
     return CalibratedModel(
         flesh_strength=float(model["strength_Pa"]), pulp_cohesion=float(model["pulp_cohesion"]),
-        pulp_drain=float(depth), scratch_scale=float(f["value"]),
-        source={"drain": {"secant_value_m": d["value"], "se_m": d["se"], "converged": d["converged"],
-                          "levels_m": [L["pulp_drain_m"] for L in d["levels"]]},
-                "scratch": {"se_N": f["se"], "runs": f["runs"], "target_pct": f["target_pct"]},
-                "target_G1_pct": d["target_pct"], "method": "device.calibration (secant on D, Newton on F0)"}).check()
+        pulp_drain=float(depth), scratch_scale=float(f["value"]), source=source, pulp_drain_exponent=beta).check()
 
 
 #: The speed ends (r/min) at which the drain exponent is calibrated, on the centre line (3 mm, 5 deg).

@@ -1073,7 +1073,7 @@ def drain_model_lines(sec: dict | None) -> list[str]:
               "", "| beta | plans | G1 at 70 r/min % | G1 at 150 r/min % | speed effect (points) | se |",
               "|---|---|---|---|---|---|"]
     for L in c["levels"]:
-        lines.append(f"| {L['beta']:g} | {L['plans']} | {_fmt(L['G1_lo_mean'])} | {_fmt(L['G1_hi_mean'])} | "
+        lines.append(f"| {L['beta']:g} | {len(L['plans'])} | {_fmt(L['G1_lo_mean'])} | {_fmt(L['G1_hi_mean'])} | "
                      f"{_fmt(L['effect_mean'])} | {_fmt(L['effect_se'])} |")
     lines += ["", f"Secant (paired by plan, the step stops within se(beta)): next beta {_fmt(c['value'], 3)} "
                   f"(se {_fmt(c['se'], 3)}), from the measured level nearest the target, beta {c['current']:g} "
