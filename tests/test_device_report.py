@@ -290,7 +290,7 @@ def test_budget_counts_runs_within_ten_minutes_and_lists_the_run_alone():
     assert budget_section([], []) is None
 
 
-def test_drain_model_section_calibrates_beta_and_predicts_table8_with_it():
+def test_drain_model_section_calibrates_beta_and_predicts_table8_with_it(tmp_path):
     """Fixed-depth runs at Table 8's 12 edge settings off by +3 points; at beta 1 the settings at 70
     and 150 r/min are run again, exactly on Table 8, while the four at 110 r/min are the fixed-depth
     runs themselves (D = D_c there): RMSE 3 at beta 0 and sqrt(4 x 9 / 12) at beta 1. The speed
@@ -325,4 +325,6 @@ def test_drain_model_section_calibrates_beta_and_predicts_table8_with_it():
     md = "\n".join(report.drain_model_lines(sec))
     assert "## Extension: drainage that grows with the bed's normal acceleration" in md
     assert "| RMSE against Table 8 (points) | 3.00 | 1.73 |" in md
-    assert report.drain_model_section(recs, [], model, scale)["calibration"] is None
+    assert report.drain_model_figure(sec, tmp_path) == "drain_model.png" and (tmp_path / "drain_model.png").stat().st_size > 0
+    none = report.drain_model_section(recs, [], model, scale)
+    assert none["calibration"] is None and report.drain_model_figure(none, tmp_path) is None

@@ -1192,6 +1192,46 @@ def figures(records, out_dir) -> dict:
     return made
 
 
+def drain_model_figure(sec: dict, out_dir) -> str | None:
+    """drain_model.png from ``drain_model_section``: the speed effect against beta (plan means
+    +- se, each plan, Table 8's target, the secant's next beta) and Table 8's G1 against the
+    model's at the 12 edge settings, fixed depth and the adopted beta."""
+    c = (sec or {}).get("calibration")
+    if c is None:
+        return None
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, axs = plt.subplots(1, 2, figsize=(9, 3.8))
+    lv = c["levels"]
+    axs[0].errorbar([L["beta"] for L in lv], [L["effect_mean"] for L in lv], yerr=[L["effect_se"] or 0.0 for L in lv],
+                    marker="o", capsize=3, label="plan mean ± se")
+    for L in lv:
+        axs[0].plot([L["beta"]] * len(L["effect"]), L["effect"], "k.", ms=4)
+    axs[0].axhline(c["target_pct"], color="k", ls="--", label=f"Table 8 A contrast {c['target_pct']:.2f}")
+    axs[0].errorbar([c["value"]], [c["target_pct"]], xerr=[c["se"] or 0.0], fmt="rs", capsize=3,
+                    label=f"secant beta {c['value']:.3f}")
+    axs[0].set_xlabel("drain exponent beta")
+    axs[0].set_ylabel("G1(150) - G1(70) at 3 mm, 5 deg (points)")
+    axs[0].legend(fontsize=7)
+    top = 1.0
+    for key, label, m in (("fixed", "beta 0 (fixed depth)", "o"), ("prediction", f"beta {sec['beta']:g}", "s")):
+        pts = [q for q in (sec.get(key) or {}).get("points", []) if q["G1"][0] is not None]
+        if pts:
+            x, y = [q["paper_G1"] for q in pts], [q["G1"][0] for q in pts]
+            axs[1].plot(x, y, m, label=label, mfc="none" if m == "o" else None)
+            top = max(top, *x, *y)
+    axs[1].plot([0, top], [0, top], "k:", lw=1, label="1:1")
+    axs[1].set_xlabel("Table 8 G1 (%)")
+    axs[1].set_ylabel("jaxdem G1, plan mean (%)")
+    axs[1].set_title("Table 8's 12 edge settings", fontsize=9)
+    axs[1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(Path(out_dir) / "drain_model.png", dpi=120)
+    plt.close(fig)
+    return "drain_model.png"
+
+
 def _calibration_figure(records, sec, out_dir) -> str:
     import matplotlib.pyplot as plt
     from . import calibration as cal_mod
@@ -1249,6 +1289,9 @@ def write(run_dir, out_dir) -> Path:
     drain_model = drain_model_section(records, load(Path(out_dir) / "checks" / "speed") +
                                       load(Path(out_dir) / "checks" / "drain_exponent"), model,
                                       scratch["value"] if scratch else None)
+    f = drain_model_figure(drain_model, out_dir)
+    if f:
+        figs["Drainage extension: beta calibrated on the speed effect, Table 8 predicted"] = f
     path.write_text(markdown(records, figs, speed_bed, budget, drain_model))
     sec["speed_bed"] = speed_bed
     sec["budget"] = budget
