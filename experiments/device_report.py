@@ -11,7 +11,7 @@ from pathlib import Path
 
 import jax
 
-from jaxdem.device.report import load, render_readme, write
+from jaxdem.device.report import drain_model_at, load, render_readme, write
 
 
 def main(argv=None) -> int:
@@ -24,7 +24,8 @@ def main(argv=None) -> int:
     print(write(a.runs, a.out))
     if a.readme:
         path = Path(a.readme)
-        path.write_text(render_readme(path.read_text(), load(a.runs)))
+        records = load(a.runs)
+        path.write_text(render_readme(path.read_text(), records, drain_model_at(a.out, records)))
         print(path)
     return 0
 

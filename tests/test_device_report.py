@@ -322,6 +322,10 @@ def test_drain_model_section_calibrates_beta_and_predicts_table8_with_it(tmp_pat
     assert sec["fixed"]["rmse_G1"] == pytest.approx(3.0, abs=1e-12)
     assert sec["prediction"]["rmse_G1"] == pytest.approx(math.sqrt(3.0), abs=1e-12)
     assert sec["prediction"]["points_run_G1"] == 12
+    lk = sec["off_reference"]  # the 8 settings at 70 and 150 r/min, like for like
+    assert lk["fixed_plan0"] == (pytest.approx(3.0, abs=1e-12), 8, 1)
+    assert lk["beta_plan0"][:2] == (pytest.approx(0.0, abs=1e-12), 8) and lk["beta_mean"][1] == 8
+    assert lk["centre_sd"] == pytest.approx(1.0, abs=1e-12) and not sec["adopted"]
     md = "\n".join(report.drain_model_lines(sec))
     assert "## Extension: drainage that grows with the bed's normal acceleration" in md
     assert "| RMSE against Table 8 (points) | 3.00 | 1.73 |" in md

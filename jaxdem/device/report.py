@@ -207,16 +207,19 @@ def variants_table(sec: dict) -> list[str]:
     return lines
 
 
-def render_readme(doc: str, records) -> str:
+def render_readme(doc: str, records, drain_model: dict | None = None) -> str:
     """``doc`` (README text) with its generated blocks written from ``records``:
     ``device-variants`` (the centre's model variants) and ``device-calibration`` (the centre
-    calibration and the blind predictions); a missing block is appended."""
+    calibration, the blind predictions and, with ``drain_model``, the drainage extension); a
+    missing block is appended."""
     import re
     sec = sections(records)
+    adopted = bool(drain_model and drain_model.get("adopted"))
     bodies = {"device-variants": "\n".join(variants_table(sec)),
               "device-calibration": "\n".join((calibration_lines(sec.get("calibration"))
                                                + prediction_lines(sec.get("predictions"))
-                                               + rsm_lines(sec.get("rsm")))[3:]
+                                               + rsm_lines(sec.get("rsm"), reference=not adopted)
+                                               + drain_model_lines(drain_model))[3:]
                                               or ["(no calibration in the records)"])}
     for name, body in bodies.items():
         block = f"<!-- generated:{name} -->\n{body}\n<!-- end:{name} -->"
@@ -618,8 +621,10 @@ def prediction_lines(pr: dict | None) -> list[str]:
     return lines
 
 
-def rsm_lines(rs: dict | None) -> list[str]:
-    """The report's response-surface section from ``rsm_section``'s data."""
+def rsm_lines(rs: dict | None, reference: bool = True) -> list[str]:
+    """The report's response-surface section from ``rsm_section``'s data; ``reference``: this
+    surface's optimum is the one written to rsm_optimum.json (False: the adopted model is the
+    drainage extension's, whose surface is written instead)."""
     if rs is None:
         return []
     lines = ["", "## The paper's response-surface method on jaxdem's runs", ""]
@@ -642,8 +647,10 @@ def rsm_lines(rs: dict | None) -> list[str]:
               f"{_fmt(o['desirability'], 3)} |",
               f"| paper (Table 8) | {_fmt(p['A'])} | {_fmt(p['B'])} | {_fmt(p['C'])} | | | |", "",
               "Both responses minimised between the lowest and highest value of jaxdem's runs (the paper's rule with "
-              "its own table). Written to experiments/results/device/rsm_optimum.json, the reference the gradient "
-              "optimiser is checked against."]
+              "its own table). " + ("Written to experiments/results/device/rsm_optimum.json, the reference the gradient "
+                                    "optimiser is checked against." if reference else
+                                    "The fixed-depth model's surface: the adopted model is the drainage extension's, "
+                                    "whose surface (section \"Extension: drainage ...\") is the optimiser's reference.")]
     if rs.get("checks"):
         lines += ["", "Runs away from Table 8's settings, against this surface's prediction and the paper's prototype:", "",
                   "| A | B | C | plan | G1 % | surface G1 % | prototype G1 % | G2 % | surface G2 % | prototype G2 % |",
@@ -724,7 +731,7 @@ def markdown(records, figures: dict | None = None, speed_bed: dict | None = None
                          f"{_fmt(0.850 / v, 1)} s, against the paper's 1 s of simulated time.")
     lines += calibration_lines(sec.get("calibration"))
     lines += prediction_lines(sec.get("predictions"))
-    lines += rsm_lines(sec.get("rsm"))
+    lines += rsm_lines(sec.get("rsm"), reference=not (drain_model and drain_model.get("adopted")))
     if sec.get("axial"):
         lines += ["", "## The bed's axial speed against C (provisional model)", "", "| C (deg) | plan | axial speed (m/s) |",
                   "|---|---|---|"]
@@ -1043,9 +1050,39 @@ def drain_model_section(records, checks, model: dict | None, scale: float | None
     fixed = prediction_section(records, model, scale)
     pred = prediction_section(ext, model, scale)
     speeds = {a: float(1e3 * model["pulp_drain_m"] * (_bed_accel(a) / _bed_accel(ref)) ** beta) for a in (70.0, ref, 150.0)}
-    return {"calibration": c, "beta": beta, "reference_rpm": ref, "drain_mm": speeds,
+    from .calibration import calibrated_model
+    adopted = beta != 0.0 and calibrated_model().pulp_drain_exponent == beta
+    # like for like at the 8 settings off the reference speed: plan 0 of each model (the fixed
+    # depth has one plan there), and the beta runs' plan means; a model exact in expectation
+    # scores about the centre's plan-to-plan sd / sqrt(plans) (Table 8's own sd is 0.17)
+    paper = {t["design"]: t["G1"] for t in _table8_rows()}
+    fixed_off = [r for r in _at_model(records, model) if design_of(r) in settings and design_of(r)[0] != ref]
+
+    def rmse(recs, plan=None):
+        by = {}
+        for r in recs:
+            if r.get("G1_product") is not None and (plan is None or r["design"]["plan"] == plan):
+                by.setdefault(design_of(r), []).append(float(r["G1_product"]))
+        if not by:
+            return None, 0, 0
+        err = [np.mean(v) - paper[d] for d, v in by.items()]
+        return float(np.sqrt(np.mean(np.square(err)))), len(by), min(len(v) for v in by.values())
+    sd = (fixed or {}).get("centre", {}).get("G1", (None, None, 0))[1]
+    like = {"fixed_plan0": rmse(fixed_off, 0), "beta_plan0": rmse(off, 0), "beta_mean": rmse(off),
+            "centre_sd": sd}
+    return {"calibration": c, "beta": beta, "reference_rpm": ref, "drain_mm": speeds, "adopted": adopted,
+            "off_reference": like,
             "runs_off_reference": len(off), "prediction": pred, "fixed": fixed,
             "rsm": rsm_section(ext, model, scale), "rsm_fixed": rsm_section(records, model, scale)}
+
+
+def drain_model_at(out_dir, records, sec: dict | None = None) -> dict | None:
+    """``drain_model_section`` over the checks under ``out_dir`` (``checks/speed``,
+    ``checks/drain_exponent``) with the records' provisional model and calibrated F0."""
+    sec = sec or sections(records)
+    scratch = sec["calibration"].get("scratch")
+    checks = load(Path(out_dir) / "checks" / "speed") + load(Path(out_dir) / "checks" / "drain_exponent")
+    return drain_model_section(records, checks, sec["provisional_model"], scratch["value"] if scratch else None)
 
 
 def _bed_accel(rpm: float) -> float:
@@ -1096,6 +1133,19 @@ def drain_model_lines(sec: dict | None) -> list[str]:
               f"| settings run | {fx['points_run_G1']} | {pr['points_run_G1']} |",
               f"| RMSE against Table 8 (points) | {_fmt(fx['rmse_G1'])} | {_fmt(pr['rmse_G1'])} |",
               f"| Spearman rho against Table 8 | {_fmt(fx['spearman_G1'])} | {_fmt(pr['spearman_G1'])} |"]
+    lk = sec.get("off_reference") or {}
+    if lk.get("fixed_plan0") and lk["fixed_plan0"][1]:
+        f0, b0, bm = lk["fixed_plan0"], lk["beta_plan0"], lk["beta_mean"]
+        sd = lk.get("centre_sd")
+        lines += ["", "Like for like at the settings off " + f"{sec['reference_rpm']:g} r/min (RMSE against Table 8, points; "
+                  "settings, plans each):", "",
+                  "| fixed depth, plan 0 | beta " + f"{sec['beta']:g}, plan 0 | beta {sec['beta']:g}, plan mean | "
+                  "floor of a model exact in expectation: one plan | that many plans |", "|---|---|---|---|---|",
+                  f"| {_fmt(f0[0])} ({f0[1]}) | {_fmt(b0[0])} ({b0[1]}) | {_fmt(bm[0])} ({bm[1]} x {bm[2]}) | "
+                  f"{_fmt(sd)} | {_fmt(sd / math.sqrt(bm[2]) if sd is not None and bm[2] else None)} |", "",
+                  "The floor is the centre's plan-to-plan sd of G1 (over sqrt(plans) for a plan mean): the scatter "
+                  "of the model's own mixture plans, which Table 8's single EDEM runs do not have (its centre sd is "
+                  "0.17)."]
     e0 = {e["effect"]: e for e in fx["effects_G1"]}
     lines += ["", "| G1 effect | Table 8 | beta 0 (verdict) | beta " + f"{sec['beta']:g} (verdict) |", "|---|---|---|---|"]
     for e in pr["effects_G1"]:
@@ -1114,6 +1164,12 @@ def drain_model_lines(sec: dict | None) -> list[str]:
                   f"| beta {sec['beta']:g} | {_fmt(o['A'])} | {_fmt(o['B'])} | {_fmt(o['C'])} | {_fmt(o['G1'])} | {_fmt(o['G2'])} | "
                   f"{_fmt(rs['models']['G1']['p_model'], 3)} |",
                   f"| paper | {_fmt(pp['A'])} | {_fmt(pp['B'])} | {_fmt(pp['C'])} | | | |"]
+        lines += ["", f"The beta {sec['beta']:g} surface: {rs['runs']} runs at Table 8's {rs['settings']} settings "
+                      f"({rs['centre_runs']} at the centre). "
+                      + (f"beta {sec['beta']:g} is the adopted model's (jaxdem/data/calibrated_model.json): this "
+                         "optimum is written to experiments/results/device/rsm_optimum.json, the reference the "
+                         "gradient optimiser is checked against." if sec.get("adopted") else
+                         "Not adopted: the fixed-depth surface above stays the optimiser's reference.")]
     return lines
 
 
@@ -1285,10 +1341,7 @@ def write(run_dir, out_dir) -> Path:
     model = provisional_model(records)
     budget = budget_section(_at_model(records, model) if model else [], load(Path(out_dir) / "checks" / "timing"))
     sec = sections(records)
-    scratch = sec["calibration"].get("scratch")
-    drain_model = drain_model_section(records, load(Path(out_dir) / "checks" / "speed") +
-                                      load(Path(out_dir) / "checks" / "drain_exponent"), model,
-                                      scratch["value"] if scratch else None)
+    drain_model = drain_model_at(out_dir, records, sec)
     f = drain_model_figure(drain_model, out_dir)
     if f:
         figs["Drainage extension: beta calibrated on the speed effect, Table 8 predicted"] = f
@@ -1297,10 +1350,14 @@ def write(run_dir, out_dir) -> Path:
     sec["budget"] = budget
     sec["drain_model"] = strict_json(drain_model) if drain_model else None
     (Path(out_dir) / "report_data.json").write_text(json.dumps(sec, indent=1, allow_nan=False))
-    rs = sec.get("rsm")
+    rs, source = sec.get("rsm"), "jaxdem.device.report.rsm_section on the records under " + str(run_dir)
+    if drain_model and drain_model.get("adopted"):
+        rs = drain_model.get("rsm")
+        source = (f"jaxdem.device.report.drain_model_section (beta {drain_model['beta']:g}, the adopted model): the "
+                  f"records under {run_dir} at 110 r/min and under {Path(out_dir) / 'checks' / 'drain_exponent'} at "
+                  "70 and 150 r/min")
     if rs and rs["fitted"]:
-        doc = {"optimum": {f: rs["optimum"][f] for f in "ABC"},
-               "source": "jaxdem.device.report.rsm_section on the records under " + str(run_dir),
+        doc = {"optimum": {f: rs["optimum"][f] for f in "ABC"}, "source": source,
                **{k: rs[k] for k in ("runs", "centre_runs", "scale_N", "models", "paper_optimum", "cost")},
                "predicted": {k: rs["optimum"][k] for k in ("G1", "G2", "desirability")}}
         (Path(out_dir) / "rsm_optimum.json").write_text(json.dumps(doc, indent=1, allow_nan=False))
