@@ -1350,15 +1350,20 @@ def write(run_dir, out_dir) -> Path:
     sec["budget"] = budget
     sec["drain_model"] = strict_json(drain_model) if drain_model else None
     (Path(out_dir) / "report_data.json").write_text(json.dumps(sec, indent=1, allow_nan=False))
-    rs, source = sec.get("rsm"), "jaxdem.device.report.rsm_section on the records under " + str(run_dir)
+    fixed = (sec.get("rsm"), "jaxdem.device.report.rsm_section on the records under " + str(run_dir))
+    outputs = {"rsm_optimum.json": fixed}
     if drain_model and drain_model.get("adopted"):
-        rs = drain_model.get("rsm")
-        source = (f"jaxdem.device.report.drain_model_section (beta {drain_model['beta']:g}, the adopted model): the "
-                  f"records under {run_dir} at 110 r/min and under {Path(out_dir) / 'checks' / 'drain_exponent'} at "
-                  "70 and 150 r/min")
-    if rs and rs["fitted"]:
-        doc = {"optimum": {f: rs["optimum"][f] for f in "ABC"}, "source": source,
-               **{k: rs[k] for k in ("runs", "centre_runs", "scale_N", "models", "paper_optimum", "cost")},
-               "predicted": {k: rs["optimum"][k] for k in ("G1", "G2", "desirability")}}
-        (Path(out_dir) / "rsm_optimum.json").write_text(json.dumps(doc, indent=1, allow_nan=False))
+        # the adopted model's surface is the reference; the fixed depth's stays beside it for the
+        # studies made with that model (the optimiser runs before the extension)
+        outputs = {"rsm_optimum.json": (drain_model.get("rsm"),
+                                        f"jaxdem.device.report.drain_model_section (beta {drain_model['beta']:g}, the "
+                                        f"adopted model): the records under {run_dir} at 110 r/min and under "
+                                        f"{Path(out_dir) / 'checks' / 'drain_exponent'} at 70 and 150 r/min"),
+                   "rsm_optimum_beta0.json": (fixed[0], fixed[1] + " (the fixed drain depth, beta 0)")}
+    for name, (rs, source) in outputs.items():
+        if rs and rs["fitted"]:
+            doc = {"optimum": {f: rs["optimum"][f] for f in "ABC"}, "source": source,
+                   **{k: rs[k] for k in ("runs", "centre_runs", "scale_N", "models", "paper_optimum", "cost")},
+                   "predicted": {k: rs["optimum"][k] for k in ("G1", "G2", "desirability")}}
+            (Path(out_dir) / name).write_text(json.dumps(doc, indent=1, allow_nan=False))
     return path
