@@ -100,6 +100,9 @@ def test_paper_speed_effect_is_table8s_A_contrast():
     runs 1-8), and the pairs at equal (B, C) are the four differences."""
     p = calibration.paper_speed_effect()
     assert p["effect_pct"] == pytest.approx((2.63 + 4.80 + 3.59 + 3.05) / 4 - (7.55 + 12.20 + 9.37 + 8.68) / 4, abs=1e-12)
+    # the full quadratic's ends: intercept -+ b_A + b_AA, their difference the contrast
+    assert p["fit_G1_hi_pct"] - p["fit_G1_lo_pct"] == pytest.approx(p["effect_pct"], abs=1e-9)
+    assert (p["fit_G1_lo_pct"], p["fit_G1_hi_pct"]) == (pytest.approx(9.451, abs=5e-4), pytest.approx(3.5185, abs=5e-4))
     assert sorted(p["pairs_pct"]) == pytest.approx(sorted([2.63 - 7.55, 4.80 - 12.20, 3.59 - 9.37, 3.05 - 8.68]), abs=1e-12)
 
 

@@ -183,16 +183,21 @@ SPEED_ENDS = (70.0, 150.0)
 def paper_speed_effect() -> dict:
     """Table 8's effect of A on G1 (points): the mean over its four A = +1 runs minus the mean
     over its four A = -1 runs, which in a Box-Behnken design is 2 b_A of the quadratic fit, i.e.
-    the fit's G1(150, 3, 5) - G1(70, 3, 5) (the squared terms cancel). ``pairs`` are the four
-    differences at equal (B, C), whose scatter is the paper's own interaction with B and C."""
+    the fit's G1(150, 3, 5) - G1(70, 3, 5) (the squared terms cancel); ``fit_G1_lo/hi`` are the
+    fit's G1 at the two ends themselves (``design.rsm.fit_rsm``, full quadratic). ``pairs`` are the
+    four differences at equal (B, C), whose scatter is the paper's own interaction with B and C."""
     from .report import _table8_rows
     rows = _table8_rows()
     by = {r["coded"]: r["G1"] for r in rows}
     pairs = [by[(1.0, b, c)] - by[(-1.0, b, c)] for (a, b, c) in by if a == -1.0]
     hi = [r["G1"] for r in rows if r["coded"][0] > 0]
     lo = [r["G1"] for r in rows if r["coded"][0] < 0]
+    from design.rsm import fit_rsm
+    fit = fit_rsm(np.array([r["coded"] for r in rows]), np.array([r["G1"] for r in rows]), ["A", "B", "C"])
+    ends = fit.predict(np.array([[-1.0, 0.0, 0.0], [1.0, 0.0, 0.0]]))
     return {"effect_pct": float(np.mean(hi) - np.mean(lo)), "pairs_pct": [float(p) for p in pairs],
-            "pairs_sd_pct": float(np.std(pairs, ddof=1)), "speeds_rpm": list(SPEED_ENDS)}
+            "pairs_sd_pct": float(np.std(pairs, ddof=1)), "speeds_rpm": list(SPEED_ENDS),
+            "fit_G1_lo_pct": float(ends[0]), "fit_G1_hi_pct": float(ends[1])}
 
 
 def speed_effects(records, drain_m: float, keep=lambda r: True, gap: float = 3.0, angle: float = 5.0) -> dict:

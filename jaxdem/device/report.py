@@ -1112,6 +1112,9 @@ def drain_model_lines(sec: dict | None) -> list[str]:
     for L in c["levels"]:
         lines.append(f"| {L['beta']:g} | {len(L['plans'])} | {_fmt(L['G1_lo_mean'])} | {_fmt(L['G1_hi_mean'])} | "
                      f"{_fmt(L['effect_mean'])} | {_fmt(L['effect_se'])} |")
+    lines.append(f"| Table 8 (quadratic fit) | | {_fmt(p['fit_G1_lo_pct'])} | {_fmt(p['fit_G1_hi_pct'])} | "
+                 f"{_fmt(p['effect_pct'])} | |")
+    lines += ["", "Only the difference is calibrated; the two ends' levels (the centre's D_c fixed) are a check."]
     lines += ["", f"Secant (paired by plan, the step stops within se(beta)): next beta {_fmt(c['value'], 3)} "
                   f"(se {_fmt(c['se'], 3)}), from the measured level nearest the target, beta {c['current']:g} "
                   f"({'converged' if c['converged'] else 'not converged: the step exceeds se(beta)'}). "
