@@ -1155,8 +1155,17 @@ def drain_model_lines(sec: dict | None) -> list[str]:
         f0 = e0[e["effect"]]
         lines.append(f"| {e['effect']} | {_fmt(e['paper'])} | {_fmt(f0['sim'])} ({f0['verdict']}) | "
                      f"{_fmt(e['sim'])} ({e['verdict']}) |")
-    lines += ["", "Effects are Box-Behnken contrasts over the edge settings with se from the centre's plan-to-plan "
-                  "sd; A is the calibrated one (on the centre line, not on these settings), B, C and AB are predictions."]
+    g0 = {e["effect"]: e for e in fx["effects_G2"]}
+    lines += ["", f"G2 (rescored at F0 = {pr['scale_N']:.4g} N, calibrated at the centre; beta acts on pulp, not on "
+                  "seeds, so G2 moves only through the bed it leaves): RMSE against Table 8 "
+                  f"{_fmt(fx['rmse_G2'])} (beta 0) and {_fmt(pr['rmse_G2'])} (beta {sec['beta']:g}), Spearman rho "
+                  f"{_fmt(fx['spearman_G2'])} and {_fmt(pr['spearman_G2'])}; effects (Table 8 / beta 0 / beta "
+                  f"{sec['beta']:g}): " + "; ".join(
+                      f"{e['effect']} {_fmt(e['paper'])} / {_fmt(g0[e['effect']]['sim'])} ({g0[e['effect']]['verdict']}) / "
+                      f"{_fmt(e['sim'])} ({e['verdict']})" for e in pr["effects_G2"]) + ".",
+              "", "Effects are Box-Behnken contrasts over the edge settings with se from the centre's plan-to-plan "
+                  "sd. beta was set on A's effect on the centre line (3 mm, 5 deg), not on these settings, so every contrast "
+                  "here, A's included, is a prediction."]
     rs, r0 = sec.get("rsm"), sec.get("rsm_fixed")
     if rs and rs.get("fitted") and r0 and r0.get("fitted"):
         o, o0, pp = rs["optimum"], r0["optimum"], rs["paper_optimum"]
