@@ -325,7 +325,9 @@ def test_drain_model_section_calibrates_beta_and_predicts_table8_with_it(tmp_pat
     lk = sec["off_reference"]  # the 8 settings at 70 and 150 r/min, like for like
     assert lk["fixed_plan0"] == (pytest.approx(3.0, abs=1e-12), 8, 1)
     assert lk["beta_plan0"][:2] == (pytest.approx(0.0, abs=1e-12), 8) and lk["beta_mean"][1] == 8
-    assert lk["centre_sd"] == pytest.approx(1.0, abs=1e-12) and not sec["adopted"]
+    from jaxdem.device.calibration import calibrated_model
+    assert lk["centre_sd"] == pytest.approx(1.0, abs=1e-12)
+    assert sec["adopted"] == (calibrated_model().pulp_drain_exponent == 1.0)  # the packaged model's beta
     md = "\n".join(report.drain_model_lines(sec))
     assert "## Extension: drainage that grows with the bed's normal acceleration" in md
     assert "| RMSE against Table 8 (points) | 3.00 | 1.73 |" in md

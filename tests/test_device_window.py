@@ -367,10 +367,16 @@ def test_screen_band_of_pulp_reaches_the_drainage_depth():
     R, tol, D, r = 0.15, 0.5e-3, 0.010, 2e-3
     pos = jnp.asarray([[0.0, 0.0, -(R - r - 5e-3)]] * 2)
     p = SimpleNamespace(pos=pos, radius=jnp.full(2, r), material=jnp.asarray([1, 3]))  # flesh, pulp
-    dp = SimpleNamespace(screen_radius=R, sieve_tolerance=tol, pulp_material=3, pulp_drain=D)
+    # at the drain's reference speed D is D_c whatever the exponent (separator.drain_depth)
+    dp = SimpleNamespace(screen_radius=R, sieve_tolerance=tol, pulp_material=3, pulp_drain=D,
+                         pulp_drain_exponent=1.0, pulp_drain_speed=110.0, design=SimpleNamespace(speed=110.0))
     s = screen_band(dp, p, 2e-4)
     assert float(s[0]) < 0.01 and float(s[1]) > 0.99
     np.testing.assert_allclose(sieve_tolerance(dp, p.material), [tol, D])
+    # at 70 r/min with beta 1 D shrinks to 6.0 mm (g + w^2 R: 17.87 against 29.71 m/s^2)
+    slow = SimpleNamespace(**{**vars(dp), "design": SimpleNamespace(speed=70.0)})
+    np.testing.assert_allclose(sieve_tolerance(slow, p.material)[1], D * (9.81 + (7 * math.pi / 3) ** 2 * R)
+                               / (9.81 + (11 * math.pi / 3) ** 2 * R), rtol=1e-6)
     dry = SimpleNamespace(screen_radius=R, sieve_tolerance=tol, pulp_material=3, pulp_drain=None)
     assert float(jnp.max(screen_band(dry, p, 2e-4))) < 0.01
 

@@ -1044,8 +1044,10 @@ def drain_model_section(records, checks, model: dict | None, scale: float | None
     ref = PRODUCTION.pulp_drain_speed
     settings = {t["design"] for t in _table8_rows()}
     at_ref = [r for r in _at_model(records, model) if design_of(r)[0] == ref and design_of(r) in settings]
-    off = [r for r in checks if _production(r) and same(r) and _exponent(r) == beta and design_of(r) in settings
-           and design_of(r)[0] != ref]
+    # every run with beta off the reference speed: at Table 8's settings it is a prediction, elsewhere
+    # (the calibration's speed ends, the paper's optimum) rsm_section scores it against the surface
+    off_all = [r for r in checks if _production(r) and same(r) and _exponent(r) == beta and design_of(r)[0] != ref]
+    off = [r for r in off_all if design_of(r) in settings]
     ext = at_ref + off
     fixed = prediction_section(records, model, scale)
     pred = prediction_section(ext, model, scale)
@@ -1073,7 +1075,7 @@ def drain_model_section(records, checks, model: dict | None, scale: float | None
     return {"calibration": c, "beta": beta, "reference_rpm": ref, "drain_mm": speeds, "adopted": adopted,
             "off_reference": like,
             "runs_off_reference": len(off), "prediction": pred, "fixed": fixed,
-            "rsm": rsm_section(ext, model, scale), "rsm_fixed": rsm_section(records, model, scale)}
+            "rsm": rsm_section(at_ref + off_all, model, scale), "rsm_fixed": rsm_section(records, model, scale)}
 
 
 def drain_model_at(out_dir, records, sec: dict | None = None) -> dict | None:
@@ -1176,6 +1178,17 @@ def drain_model_lines(sec: dict | None) -> list[str]:
                   f"| beta {sec['beta']:g} | {_fmt(o['A'])} | {_fmt(o['B'])} | {_fmt(o['C'])} | {_fmt(o['G1'])} | {_fmt(o['G2'])} | "
                   f"{_fmt(rs['models']['G1']['p_model'], 3)} |",
                   f"| paper | {_fmt(pp['A'])} | {_fmt(pp['B'])} | {_fmt(pp['C'])} | | | |"]
+        if rs.get("checks"):
+            lines += ["", f"Runs with beta {sec['beta']:g} away from Table 8's settings, against its surface and the "
+                          "paper's prototype:", "",
+                      "| A | B | C | plan | G1 % | surface G1 % | prototype G1 % | G2 % | surface G2 % | prototype G2 % |",
+                      "|---|---|---|---|---|---|---|---|---|---|"]
+            for q in rs["checks"]:
+                a, b, cc = q["design"]
+                lines.append(f"| {a:g} | {b:g} | {cc:g} | {q['plan']} | {_fmt(q['G1'])} | {_fmt(q['rsm_G1'])} | "
+                             f"{_fmt(q['prototype_G1']) if q['prototype_G1'] is not None else 'not measured'} | "
+                             f"{_fmt(q['G2'])} | {_fmt(q['rsm_G2'])} | "
+                             f"{_fmt(q['prototype_G2']) if q['prototype_G2'] is not None else 'not measured'} |")
         lines += ["", f"The beta {sec['beta']:g} surface: {rs['runs']} runs at Table 8's {rs['settings']} settings "
                       f"({rs['centre_runs']} at the centre). "
                       + (f"beta {sec['beta']:g} is the adopted model's (jaxdem/data/calibrated_model.json): this "
