@@ -222,6 +222,8 @@ def render_readme(doc: str, records, drain_model: dict | None = None) -> str:
                                                + drain_model_lines(drain_model))[3:]
                                               or ["(no calibration in the records)"])}
     for name, body in bodies.items():
+        # the report's sections sit under the README's "### The seed-flesh separation device"
+        body = re.sub(r"(?m)^## ", "#### ", body)
         block = f"<!-- generated:{name} -->\n{body}\n<!-- end:{name} -->"
         pat = re.compile(f"<!-- generated:{name} -->.*?<!-- end:{name} -->", re.S)
         doc = pat.sub(lambda _: block, doc) if pat.search(doc) else doc.rstrip() + "\n\n" + block + "\n"
