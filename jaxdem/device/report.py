@@ -623,6 +623,19 @@ def prediction_lines(pr: dict | None) -> list[str]:
     return lines
 
 
+def _checks_table(checks: list[dict]) -> list[str]:
+    """Rows of ``rsm_section``'s ``checks``: each run off Table 8's settings against the surface
+    and the prototype's measurement there."""
+    na = lambda v: _fmt(v) if v is not None else "not measured"
+    lines = ["", "| A | B | C | plan | G1 % | surface G1 % | prototype G1 % | G2 % | surface G2 % | prototype G2 % |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for c in checks:
+        a, b, cc = c["design"]
+        lines.append(f"| {a:g} | {b:g} | {cc:g} | {c['plan']} | {_fmt(c['G1'])} | {_fmt(c['rsm_G1'])} | "
+                     f"{na(c['prototype_G1'])} | {_fmt(c['G2'])} | {_fmt(c['rsm_G2'])} | {na(c['prototype_G2'])} |")
+    return lines
+
+
 def rsm_lines(rs: dict | None, reference: bool = True) -> list[str]:
     """The report's response-surface section from ``rsm_section``'s data; ``reference``: this
     surface's optimum is the one written to rsm_optimum.json (False: the adopted model is the
@@ -654,15 +667,8 @@ def rsm_lines(rs: dict | None, reference: bool = True) -> list[str]:
                                     "The fixed-depth model's surface: the adopted model is the drainage extension's, "
                                     "whose surface (section \"Extension: drainage ...\") is the optimiser's reference.")]
     if rs.get("checks"):
-        lines += ["", "Runs away from Table 8's settings, against this surface's prediction and the paper's prototype:", "",
-                  "| A | B | C | plan | G1 % | surface G1 % | prototype G1 % | G2 % | surface G2 % | prototype G2 % |",
-                  "|---|---|---|---|---|---|---|---|---|---|"]
-        for c in rs["checks"]:
-            a, b, cc = c["design"]
-            lines.append(f"| {a:g} | {b:g} | {cc:g} | {c['plan']} | {_fmt(c['G1'])} | {_fmt(c['rsm_G1'])} | "
-                         f"{_fmt(c['prototype_G1']) if c['prototype_G1'] is not None else 'not measured'} | "
-                         f"{_fmt(c['G2'])} | {_fmt(c['rsm_G2'])} | "
-                         f"{_fmt(c['prototype_G2']) if c['prototype_G2'] is not None else 'not measured'} |")
+        lines += ["", "Runs away from Table 8's settings, against this surface's prediction and the paper's prototype:"]
+        lines += _checks_table(rs["checks"])
     weak = [k for k, m in rs["models"].items() if not (m["p_model"] is not None and m["p_model"] < 0.05)]
     if weak:
         lines += ["", f"Not significant at 0.05: the {' and '.join(weak)} model{'s' if len(weak) > 1 else ''} "
@@ -1182,15 +1188,8 @@ def drain_model_lines(sec: dict | None) -> list[str]:
                   f"| paper | {_fmt(pp['A'])} | {_fmt(pp['B'])} | {_fmt(pp['C'])} | | | |"]
         if rs.get("checks"):
             lines += ["", f"Runs with beta {sec['beta']:g} away from Table 8's settings, against its surface and the "
-                          "paper's prototype:", "",
-                      "| A | B | C | plan | G1 % | surface G1 % | prototype G1 % | G2 % | surface G2 % | prototype G2 % |",
-                      "|---|---|---|---|---|---|---|---|---|---|"]
-            for q in rs["checks"]:
-                a, b, cc = q["design"]
-                lines.append(f"| {a:g} | {b:g} | {cc:g} | {q['plan']} | {_fmt(q['G1'])} | {_fmt(q['rsm_G1'])} | "
-                             f"{_fmt(q['prototype_G1']) if q['prototype_G1'] is not None else 'not measured'} | "
-                             f"{_fmt(q['G2'])} | {_fmt(q['rsm_G2'])} | "
-                             f"{_fmt(q['prototype_G2']) if q['prototype_G2'] is not None else 'not measured'} |")
+                          "paper's prototype:"]
+            lines += _checks_table(rs["checks"])
         lines += ["", f"The beta {sec['beta']:g} surface: {rs['runs']} runs at Table 8's {rs['settings']} settings "
                       f"({rs['centre_runs']} at the centre). "
                       + (f"beta {sec['beta']:g} is the adopted model's (jaxdem/data/calibrated_model.json): this "
