@@ -2,14 +2,15 @@
 
     python -m experiments.separator --speed 110 --gap 3 --angle 5 [--config slice-closed|slice|reduced|full] \
         [--time 1.0] [--out run.h5] [--json] [--plan 0] [--snapshot-every 0.01] [--float64] \
-        [--flesh-strength PA] [--flesh-shear-strength PA] [--g1-basis product|outlet] [--pulp-cohesion K [--pulp-drain M]] \
+        [--flesh-strength PA] [--flesh-shear-strength PA] [--g1-basis product|outlet] [--pulp-cohesion K [--pulp-drain M [--pulp-drain-exponent BETA]]] \
         [--scratch-scale N] [--model calibrated|uncalibrated]
 
 The default is the production model (``slice-closed``: a periodic axial slice of the machine,
 its screen closed all round and the mixture fed inside the drum, under the paper's protocol,
 1 s); ``--time`` shortens it. ``--model calibrated`` (the default) takes the flesh strength,
-pulp, drainage depth and scratch scale calibrated at the centre (``jaxdem/data/calibrated_model.json``,
-``python -m experiments.device_calibration --adopt``); an explicit option overrides its value;
+pulp, drainage depth and scratch scale calibrated at the centre and the drain depth's exponent
+in speed calibrated on the speed effect (``jaxdem/data/calibrated_model.json``,
+``python -m experiments.device_calibration --drain-exponent --adopt``); an explicit option overrides its value;
 ``--model uncalibrated`` keeps the config's and the bodies' defaults (no pulp).
 
 Writes ``run.h5`` (snapshots of the active spheres, per-step time series, outcomes, the config)
