@@ -34,7 +34,7 @@ import numpy as np
 from design import calibrate
 from ..errors import ConfigError
 from .outcomes import g2_at_scale
-from .report import CENTRE, design_of, paper_centre
+from .report import CENTRE, design_of, drain_exponent_of, paper_centre
 
 def paper_targets() -> dict:
     """Table 8's centre runs (13-17): G1, G2 mean and sd (percent), with Table 5's G1
@@ -133,8 +133,10 @@ class CalibratedModel:
                 raise ConfigError(f"calibrated model: {name} must be finite and > 0, got {v!r}")
         if not (math.isfinite(self.pulp_cohesion) and self.pulp_cohesion >= 0):
             raise ConfigError(f"calibrated model: pulp_cohesion must be >= 0, got {self.pulp_cohesion!r}")
-        if not (isinstance(self.pulp_drain_exponent, (int, float)) and 0 <= self.pulp_drain_exponent <= 4):
-            raise ConfigError(f"calibrated model: pulp_drain_exponent must be in [0, 4], got {self.pulp_drain_exponent!r}")
+        from .separator import DRAIN_EXPONENT_MAX
+        if not (isinstance(self.pulp_drain_exponent, (int, float)) and 0 <= self.pulp_drain_exponent <= DRAIN_EXPONENT_MAX):
+            raise ConfigError(f"calibrated model: pulp_drain_exponent must be in [0, {DRAIN_EXPONENT_MAX:g}], got "
+                              f"{self.pulp_drain_exponent!r}")
         return self
 
 
@@ -213,7 +215,7 @@ def speed_effects(records, drain_m: float, keep=lambda r: True, gap: float = 3.0
             continue
         if d.get("pulp_drain_m") != drain_m or r.get("G1_product") is None or not keep(r):
             continue
-        beta = float(d.get("pulp_drain_exponent") or 0.0)
+        beta = drain_exponent_of(r)
         by.setdefault(beta, {}).setdefault(int(d["plan"]), {})[d["speed_rpm"]] = float(r["G1_product"])
     out = {}
     for beta, plans in sorted(by.items()):

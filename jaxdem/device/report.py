@@ -1025,7 +1025,7 @@ def budget_lines(b: dict | None) -> list[str]:
     return lines
 
 
-def _exponent(r) -> float:
+def drain_exponent_of(r) -> float:
     """A record's drain exponent beta (0 where it predates the option: the fixed depth)."""
     return float(r["design"].get("pulp_drain_exponent") or 0.0)
 
@@ -1054,12 +1054,14 @@ def drain_model_section(records, checks, model: dict | None, scale: float | None
     at_ref = [r for r in _at_model(records, model) if design_of(r)[0] == ref and design_of(r) in settings]
     # every run with beta off the reference speed: at Table 8's settings it is a prediction, elsewhere
     # (the calibration's speed ends, the paper's optimum) rsm_section scores it against the surface
-    off_all = [r for r in checks if _production(r) and same(r) and _exponent(r) == beta and design_of(r)[0] != ref]
+    off_all = [r for r in checks if _production(r) and same(r) and drain_exponent_of(r) == beta and design_of(r)[0] != ref]
     off = [r for r in off_all if design_of(r) in settings]
     ext = at_ref + off
     fixed = prediction_section(records, model, scale)
     pred = prediction_section(ext, model, scale)
-    speeds = {a: float(1e3 * model["pulp_drain_m"] * (_bed_accel(a) / _bed_accel(ref)) ** beta) for a in (70.0, ref, 150.0)}
+    from .separator import bed_acceleration
+    accel = lambda rpm: float(bed_acceleration(rpm, PRODUCTION.dims.screen_radius))
+    speeds = {a: 1e3 * model["pulp_drain_m"] * (accel(a) / accel(ref)) ** beta for a in (70.0, ref, 150.0)}
     from .calibration import calibrated_model
     adopted = beta != 0.0 and calibrated_model().pulp_drain_exponent == beta
     # like for like at the 8 settings off the reference speed: plan 0 of each model (the fixed
@@ -1093,11 +1095,6 @@ def drain_model_at(out_dir, records, sec: dict | None = None) -> dict | None:
     scratch = sec["calibration"].get("scratch")
     checks = load(Path(out_dir) / "checks" / "speed") + load(Path(out_dir) / "checks" / "drain_exponent")
     return drain_model_section(records, checks, sec["provisional_model"], scratch["value"] if scratch else None)
-
-
-def _bed_accel(rpm: float) -> float:
-    from .separator import GRAVITY, PRODUCTION
-    return GRAVITY + (2 * math.pi * rpm / 60) ** 2 * PRODUCTION.dims.screen_radius
 
 
 def drain_model_lines(sec: dict | None) -> list[str]:

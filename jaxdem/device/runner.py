@@ -194,7 +194,7 @@ def run_case(case: Case, config: SeparatorConfig | None = None, out: str | Path 
                       "axial_speed": series["axial_speed"][::k]}}
     loads = {k: np.asarray(v) for k, v in seed_loads(sep.system, state).items()}
     # per seed: G2 can be re-scored at any scale F0 from these (outcomes.g2_at_scale)
-    dmg = device_params_of(sep.system).damage
+    dmg = sep_dp.damage
     doc["seed_loads"] = {"scale_N": float(np.asarray(dmg.scale)), "modulus": float(np.asarray(dmg.modulus)),
                          "load_sum_N_m": loads["load_sum"].astype(float).tolist(),
                          "mass_kg": loads["mass"].astype(float).tolist(),
