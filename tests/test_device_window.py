@@ -4,6 +4,7 @@ central finite differences with common random numbers, forward against reverse m
 the free flesh's sieving rate in the speed, no recompilation across design changes and
 re-warming, the re-warming rule, the clock rule, and a non-finite gradient stopping the
 optimiser with the window named."""
+import json
 import jax
 
 jax.config.update("jax_enable_x64", True)
@@ -191,13 +192,21 @@ def test_solve_scales_errors_name_the_anchor():
 
 
 def test_hard_outcomes_and_scales_files(tmp_path, monkeypatch):
-    """The anchor's targets are the committed full runs (report_data.json rsm.table): the centre
+    """The anchor's targets are the committed full runs of the adopted model (report_data.json,
+    the reference surface's table and checks, the rows rsm_optimum.json was fitted on): the centre
     has 3 plans; a design without runs and a malformed anchor file are errors naming the field;
     a missing default anchor means no anchor (1, 1), said so."""
+    from jaxdem.device.report import reference_rsm
+    data = json.loads(W.REPORT_DATA_PATH.read_text())
+    rs = reference_rsm(data)
+    ref = json.loads((W.REPORT_DATA_PATH.parent / "rsm_optimum.json").read_text())
+    assert rs["runs"] == ref["runs"] and rs["optimum"]["A"] == ref["optimum"]["A"]
     c = W.hard_outcomes((110, 3, 5))
     assert c["n"] == 3 and sorted(c["plans"]) == [0, 1, 2]
+    centre = sorted(r["G1"] for r in rs["table"] if r["design"] == [110.0, 3.0, 5.0])
+    assert sorted(c["G1"]) == centre
     assert c["G1_mean"] == pytest.approx(np.mean(c["G1"]), rel=1e-15) and c["G1_sd"] > 0
-    assert W.hard_outcomes((70, 3, 0))["G2_sd"] is None
+    assert W.hard_outcomes((150, 3, 10))["G2_sd"] is None
     with pytest.raises(ConfigError, match="design: no full run"):
         W.hard_outcomes((111, 3, 5))
     monkeypatch.setattr(W, "ANCHOR_PATH", tmp_path / "absent.json")

@@ -1500,6 +1500,27 @@ def _calibration_figure(records, sec, out_dir) -> str:
     return "calibration.png"
 
 
+def reference_key(data) -> str:
+    """The section of ``report_data.json`` (or of the in-memory ``sections``) whose RSM surface is
+    the optimiser's reference, ``rsm_optimum.json``: "scratch_measures" when a scratch measure
+    other than the peak-force sum is adopted, else "drain_model" when the drainage extension is,
+    else "rsm" (the fixed drain depth). ``write`` and ``window.hard_outcomes`` both choose by it, so
+    the anchor's full runs are those of the reference's model."""
+    sm, dm = data.get("scratch_measures"), data.get("drain_model")
+    if sm and sm.get("rsm") and sm.get("adopted") and sm.get("chosen") != "load_sum":
+        return "scratch_measures"
+    if dm and dm.get("adopted") and dm.get("rsm"):
+        return "drain_model"
+    return "rsm"
+
+
+def reference_rsm(data) -> dict | None:
+    """The reference RSM section (``reference_key``): its ``table`` and ``checks`` are the full runs
+    of the adopted model."""
+    key = reference_key(data)
+    return data.get("rsm") if key == "rsm" else data[key]["rsm"]
+
+
 def write(run_dir, out_dir) -> Path:
     """Figures and report.md under ``out_dir`` from the records under ``run_dir``; returns the report's path."""
     records = load(run_dir)
@@ -1529,7 +1550,8 @@ def write(run_dir, out_dir) -> Path:
     (Path(out_dir) / "report_data.json").write_text(json.dumps(sec, indent=1, allow_nan=False))
     fixed = (sec.get("rsm"), "jaxdem.device.report.rsm_section on the records under " + str(run_dir))
     outputs = {"rsm_optimum.json": fixed}
-    if drain_model and drain_model.get("adopted"):
+    key = reference_key(sec)
+    if key != "rsm":
         # the adopted model's surface is the reference; the fixed depth's stays beside it for the
         # studies made with that model (the optimiser runs before the extension)
         outputs = {"rsm_optimum.json": (drain_model.get("rsm"),
@@ -1537,7 +1559,7 @@ def write(run_dir, out_dir) -> Path:
                                         f"adopted model): the records under {run_dir} at 110 r/min and under "
                                         f"{Path(out_dir) / 'checks' / 'drain_exponent'} at 70 and 150 r/min"),
                    "rsm_optimum_beta0.json": (fixed[0], fixed[1] + " (the fixed drain depth, beta 0)")}
-    if scratch and scratch.get("rsm") and scratch.get("adopted") and scratch["chosen"] != "load_sum":
+    if key == "scratch_measures":
         # the adopted scratch measure's surface (beta and measure as adopted) is the reference; the
         # peak-force surface of the same drain model stays beside it
         prev = outputs["rsm_optimum.json"]

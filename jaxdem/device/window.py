@@ -924,14 +924,16 @@ REPORT_DATA_PATH = Path(__file__).resolve().parents[2] / "experiments" / "result
 
 
 def hard_outcomes(design, path: str | Path | None = None, atol: float = 1e-6) -> dict:
-    """The hard G1 (product basis) and G2 (rescored at the calibrated F0) of jaxdem's full 1 s
-    runs at ``design`` (A, B, C; each within ``atol`` in natural units) from the committed report:
-    its RSM table (Table 8's settings) and its checks (runs elsewhere, those with both outcomes):
-    per plan, mean and sd (ddof 1; None with one plan). ConfigError naming ``design`` when there
-    is no run there."""
+    """The hard G1 (product basis) and G2 (the adopted scratch rule at its calibrated scale) of
+    jaxdem's full 1 s runs of the adopted model at ``design`` (A, B, C; each within ``atol`` in
+    natural units) from the committed report: the reference surface's table (Table 8's settings;
+    ``report.reference_rsm``, the surface of ``rsm_optimum.json``) and its checks (runs elsewhere,
+    those with both outcomes): per plan, mean and sd (ddof 1; None with one plan). ConfigError
+    naming ``design`` when there is no run there."""
+    from .report import reference_rsm
     p = REPORT_DATA_PATH if path is None else Path(path)
     try:
-        rsm = json.loads(p.read_text())["rsm"]
+        rsm = reference_rsm(json.loads(p.read_text()))
         table = rsm["table"] + [r for r in rsm.get("checks", []) if r.get("G1") is not None
                                 and r.get("G2") is not None]
     except (OSError, ValueError, KeyError, TypeError) as exc:
