@@ -207,6 +207,12 @@ def test_hard_outcomes_and_scales_files(tmp_path, monkeypatch):
     assert sorted(c["G1"]) == centre
     assert c["G1_mean"] == pytest.approx(np.mean(c["G1"]), rel=1e-15) and c["G1_sd"] > 0
     assert W.hard_outcomes((150, 3, 10))["G2_sd"] is None
+    # an earlier model's surface on request (the studies made with it), its own rows
+    old = W.hard_outcomes((110, 3, 5), surface="rsm")
+    assert sorted(old["G1"]) == sorted(r["G1"] for r in data["rsm"]["table"] if r["design"] == [110.0, 3.0, 5.0])
+    assert sorted(old["G1"]) != centre
+    with pytest.raises(ConfigError, match="surface: must be one of"):
+        W.hard_outcomes((110, 3, 5), surface="table8")
     with pytest.raises(ConfigError, match="design: no full run"):
         W.hard_outcomes((111, 3, 5))
     monkeypatch.setattr(W, "ANCHOR_PATH", tmp_path / "absent.json")

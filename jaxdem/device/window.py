@@ -923,17 +923,31 @@ ANCHOR_PATH = Path(__file__).resolve().parents[2] / "experiments" / "results" / 
 REPORT_DATA_PATH = Path(__file__).resolve().parents[2] / "experiments" / "results" / "device" / "report_data.json"
 
 
-def hard_outcomes(design, path: str | Path | None = None, atol: float = 1e-6) -> dict:
+#: Sections of report_data.json with an RSM surface (``hard_outcomes(surface=...)``).
+SURFACES = ("rsm", "drain_model", "scratch_measures")
+
+
+def hard_outcomes(design, path: str | Path | None = None, atol: float = 1e-6, surface: str | None = None) -> dict:
     """The hard G1 (product basis) and G2 (the adopted scratch rule at its calibrated scale) of
     jaxdem's full 1 s runs of the adopted model at ``design`` (A, B, C; each within ``atol`` in
     natural units) from the committed report: the reference surface's table (Table 8's settings;
     ``report.reference_rsm``, the surface of ``rsm_optimum.json``) and its checks (runs elsewhere,
-    those with both outcomes): per plan, mean and sd (ddof 1; None with one plan). ConfigError
-    naming ``design`` when there is no run there."""
+    those with both outcomes): per plan, mean and sd (ddof 1; None with one plan). ``surface``:
+    another section's surface ("rsm": the fixed drain depth; "drain_model"; "scratch_measures"),
+    for the studies made with an earlier model. ConfigError naming ``design`` when there is no run
+    there, naming ``surface`` when that section has no surface."""
     from .report import reference_rsm
     p = REPORT_DATA_PATH if path is None else Path(path)
     try:
-        rsm = reference_rsm(json.loads(p.read_text()))
+        data = json.loads(p.read_text())
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"hard outcomes: cannot read {p}: {exc}") from None
+    if surface is not None and surface not in SURFACES:
+        raise ConfigError(f"surface: must be one of {', '.join(SURFACES)}, got {surface!r}")
+    if surface not in (None, "rsm") and not (data.get(surface) or {}).get("rsm"):
+        raise ConfigError(f"surface: {p} has no {surface} surface")
+    try:
+        rsm = reference_rsm(data) if surface is None else data["rsm"] if surface == "rsm" else data[surface]["rsm"]
         table = rsm["table"] + [r for r in rsm.get("checks", []) if r.get("G1") is not None
                                 and r.get("G2") is not None]
     except (OSError, ValueError, KeyError, TypeError) as exc:
