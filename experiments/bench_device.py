@@ -31,6 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxdem import engine
 from jaxdem.device import separator as sep_mod
 from jaxdem.forces import pair_forces, wall_forces
 from jaxdem.neighbours import remap_history, search_positions
@@ -87,7 +88,8 @@ def timed_steps(sep, state, n: int, segment: int) -> dict:
         widths.append(int(s.nbrs.idx.shape[1]))
 
     t0 = time.perf_counter()
-    state, _ = sep_mod.run(sep, machine_time=n * float(system.dt), segment=segment, state=state, callback=on_segment)
+    state, _ = engine.run(system, state, sep.steps(n * float(system.dt), segment), segment, sep.hooks,
+                          callback=on_segment)
     wall = time.perf_counter() - t0
     seg_s = np.diff(marks)
     ms = 1e3 * float(np.median(seg_s)) / segment
@@ -125,7 +127,7 @@ def main(argv=None) -> int:
         cfg = dataclasses.replace(cfg, pulp_cohesion=a.pulp_cohesion, pulp_drain=a.pulp_drain)
     sep = sep_mod.build_separator(cfg, 110.0, 3.0, 5.0, plan=0)
     t = time.perf_counter()
-    state, _ = sep_mod.run(sep, machine_time=a.load_time, segment=a.segment)
+    state, _ = engine.run(sep.system, sep.state, sep.steps(a.load_time, a.segment), a.segment, sep.hooks)
     fill_s = time.perf_counter() - t
     fill_steps = int(state.step)
     runs = [timed_steps(sep, state, a.timed, a.segment)]

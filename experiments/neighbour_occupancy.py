@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from design.optimise import parse_design
+from jaxdem import engine
 from jaxdem.device import separator as sep_mod
 from jaxdem.device.io import check_run_options
 from jaxdem.neighbours import cell_occupancy
@@ -48,7 +49,7 @@ def main(argv=None) -> int:
                      "width": int(s.nbrs.idx.shape[1]), "cell_capacity": int(s.nbrs.cell_list_capacity)})
 
     t = time.perf_counter()
-    sep_mod.run(sep, machine_time=a.time, segment=200, callback=on_segment)
+    engine.run(sep.system, sep.state, sep.steps(a.time, 200), 200, sep.hooks, callback=on_segment)
     res = {"design": {"A": A, "B": B, "C": C}, "config": cfg.name, "plan": 0, "time_s": a.time,
            "neighbour_spacing_m": cfg.neighbour_spacing, "reach_m": system.neighbour.cutoff + system.neighbour.skin,
            "wall_s": time.perf_counter() - t, "max_row": max(r["max_row"] for r in rows),

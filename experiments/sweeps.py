@@ -29,7 +29,8 @@ def run_one(sep_cache, cfg_name, d, plan, t, progress=True, segment=500):
 
     from jaxdem.device.geometry import make_design
     from jaxdem.device.outcomes import outcomes_numpy
-    from jaxdem.device.separator import CONFIGS, build_separator, run, set_design, whole_segment_steps
+    from jaxdem.device.separator import CONFIGS, build_separator, set_design, whole_segment_steps
+    from jaxdem.engine import run
     from jaxdem.pytree import replace
     cfg = CONFIGS[cfg_name]
     key = (cfg_name, plan)
@@ -47,7 +48,7 @@ def run_one(sep_cache, cfg_name, d, plan, t, progress=True, segment=500):
         last[0] = done
 
     t0 = time.perf_counter()
-    state, series = run(sep_d, machine_time=t, segment=segment, callback=cb)
+    state, series = run(sep_d.system, sep_d.state, n_steps, segment, sep_d.hooks, callback=cb)
     jax.block_until_ready(state.particles.pos)
     wall = time.perf_counter() - t0
     bar.close()

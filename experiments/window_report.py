@@ -76,15 +76,21 @@ def main(argv=None) -> int:
     from jaxdem.device import report as device_report
     runs_all = device_report.load(args.runs)
     model = device_report.provisional_model(runs_all)
-    from jaxdem.device.calibration import calibrated_model
+    from jaxdem.device.damage import measure_named
+    from jaxdem.device.window import REPORT_DATA_PATH
+    # the G2 of the full runs is scored as the surface the signs are checked on is (measure, scale)
+    data = json.loads(REPORT_DATA_PATH.read_text())
+    surf = device_report.reference_rsm(data) if args.full_runs is None else (
+        data["rsm"] if args.full_runs == "rsm" else data[args.full_runs]["rsm"])
+    measure = measure_named(surf.get("measure", "load_sum"))
     sv = sieving_rate_check(recs, [] if model is None else device_report._at_model(runs_all, model),
-                            scale=calibrated_model().peak_force_scale)
-    L += ["", "### Why G1 does not track: the sieving rate itself", "",
+                            scale=surf["scale"], measure=measure)
+    L += ["", "### The sieving rate itself: window against full runs", "",
           "The window's k (anchored, one value per snapshot) against the full runs' own late sieving rate "
           "k_late = ln(M(t0) / M(1 s)) / (1 s - t0), M the flesh fed and not yet sieved, t0 the first snapshot's time "
           "(per plan), and the window's hard-sieve rate; last columns the anchored mean seed hazard per snapshot "
           "(1/s) and its spread in decades, and the share of the full runs' smooth G2 that their 10 most-loaded seeds "
-          "carry (at the calibrated F0) out of the seeds fed.", "",
+          "carry (G2 on " f"{measure.label} at s = {surf['scale']:.4g} {measure.unit}) out of the seeds fed.", "",
           "| design A/B/C | t0 (s) | window k per snapshot | k_late per plan | hard G1 | window hard-sieve rate | "
           "seed hazard per snapshot | decades | top-10 seeds' share of G2 | seeds fed |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in sv["rows"]:

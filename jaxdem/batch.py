@@ -16,7 +16,7 @@ machine with several GPUs the same call shards over them; over several hosts, ca
 ``jax.distributed.initialize()`` in every process first: ``jax.devices()`` then lists every
 host's devices and the same mesh spans them (each process must pass the same global batch).
 
-The driver is ``engine.drive``'s loop for a batch: after each segment every member's error bits
+The driver is ``engine.run``'s loop for a batch: after each segment every member's error bits
 are read; a member whose neighbour list overflowed gets room for what overflowed (``engine.grow_neighbours``), all
 members are padded to the widest list (sentinel slots, zero history: no pair is added or lost,
 tested against the members' own sequential runs) and the segment is re-run from its start;

@@ -15,15 +15,16 @@ segments of ``segment`` steps; with ``checkpoint`` each segment is wrapped in ``
 so reverse-mode memory is O(n_steps / segment) saved states plus O(segment) states of the
 segment being recomputed, instead of O(n_steps); the cost is one extra forward pass.
 
-``run(system, state, n_steps)`` is the host driver for long forward runs: it scans segment by
-segment, re-runs a segment with a larger neighbour list when jax-md reports an overflow, and
-raises ``SimulationError`` naming the step and the particle when a value turns non-finite or a
-particle leaves the domain.
+``run(system, state, n_steps, segment, hooks)`` is the one host driver for long forward runs: it
+scans segment by segment, re-runs a segment with a larger neighbour list when jax-md reports an
+overflow, and raises ``SimulationError`` naming the step and the particle when a value turns
+non-finite or a particle leaves the domain. A composed model brings its own step, per-step
+observations and host-side invariants as ``Hooks`` (the device: ``Separator.hooks``).
 """
 from __future__ import annotations
 
 from functools import partial
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -264,6 +265,19 @@ def step(system: System, state: State) -> State:
                    error_step=error_step, error_particle=error_particle)
 
 
+class Hooks(NamedTuple):
+    """What a composed model brings to the host driver ``run``.
+
+    step_fn:    (system, state) -> state, the step scanned (default the bare engine ``step``);
+    observe:    (system, state) -> dict of arrays, recorded after every step (None: nothing);
+    host_check: (state) -> None, the model's own invariants checked on the host after each
+                segment, raising ``SimulationError`` (a device's integer mass balance; None: none).
+    """
+    step_fn: Callable = step
+    observe: Callable | None = None
+    host_check: Callable | None = None
+
+
 # ---------------------------------------------------------------- rollouts
 
 def rollout(system: System, state: State, n_steps: int, segment: int = 100, checkpoint: bool = True,
@@ -353,20 +367,20 @@ def grow_neighbours(system: System, state: State, kind: str, extra_capacity: int
     return reallocate(system, state, extra_capacity=extra_capacity, grow_only=True, min_width=width + 1)
 
 
-def drive(system: System, state: State, n_steps: int, segment: int = 200, callback: Callable | None = None,
-          step_fn: Callable = step, max_retries: int = 8, observe: Callable | None = None,
-          host_check: Callable | None = None, on_reallocate: Callable | None = None):
+def run(system: System, state: State, n_steps: int, segment: int = 200, hooks: Hooks = Hooks(),
+        callback: Callable | None = None, on_reallocate: Callable | None = None, max_retries: int = 8):
     """The host driver (the one loop every long forward run goes through): advance ``n_steps``
-    segment by segment, re-running any segment whose neighbour list overflowed with a larger one;
-    ``check`` (non-finite values, escaped particles) and ``host_check(state)`` (a module's own
-    invariants, e.g. a device's mass balance) raise after each segment.
+    with ``hooks.step_fn``, segment by segment, re-running any segment whose neighbour list
+    overflowed with a larger one; ``check`` (non-finite values, escaped particles) and
+    ``hooks.host_check(state)`` raise after each segment.
 
-    ``observe(system, state) -> dict`` is recorded every step; returns ``(state, series)`` with
-    ``series`` the observations concatenated per key (numpy, (n_steps, ...)), ``{}`` without
-    ``observe``. ``callback(state, steps_done)`` runs after each accepted segment.
-    An overflow grows only what overflowed and never shrinks the rest (``grow_neighbours``);
-    ``on_reallocate(event)`` receives ``{"step", "kind" (``overflow_kind``), "width": [before,
-    after], "cell_capacity": [before, after]}`` for each one (each costs a recompilation)."""
+    Returns ``(state, series)``: ``series`` the ``hooks.observe`` observations concatenated per
+    key (numpy, (n_steps, ...)), ``{}`` without ``observe``. ``callback(state, steps_done)`` runs
+    after each accepted segment. An overflow grows only what overflowed and never shrinks the
+    rest (``grow_neighbours``); ``on_reallocate(event)`` receives ``{"step", "kind"
+    (``overflow_kind``), "width": [before, after], "cell_capacity": [before, after]}`` for each
+    one (each costs a recompilation)."""
+    step_fn, observe, host_check = hooks
     done = 0
     series: dict = {}
     while done < n_steps:
@@ -396,13 +410,6 @@ def drive(system: System, state: State, n_steps: int, segment: int = 200, callba
         if callback is not None:
             callback(state, done)
     return state, {k: np.concatenate(v) for k, v in series.items()}
-
-
-def run(system: System, state: State, n_steps: int, segment: int = 200, callback: Callable | None = None,
-        step_fn: Callable = step, max_retries: int = 8) -> State:
-    """``drive`` without observations: the advanced state. ``callback(state)`` after each segment."""
-    cb = (lambda s, _: callback(s)) if callback is not None else None
-    return drive(system, state, n_steps, segment, cb, step_fn, max_retries)[0]
 
 
 def kinetic_energy(state: State) -> jnp.ndarray:

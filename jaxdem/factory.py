@@ -23,7 +23,7 @@ Planning (host side, reproducible from the mixture ``plan``, a numpy ``default_r
 Typical use (a device inlet fed at 20 kg/s with the paper's 10 kg, 2 kg of it seeds):
     mix = factory.mixture(mats, 10.0, 0.2, inlet_box, rate=20.0, velocity=(0, 0, -1), plan=0)
     system, state = mixture.build(mix, mats, dt, walls=device_walls, domain=box)
-    state = jaxdem.run(system, state, n, step_fn=mixture.mixture_step)
+    state, _ = jaxdem.run(system, state, n, hooks=jaxdem.Hooks(mixture.mixture_step))
 
 Feeding at a rate (jittable, ``insert``; in the composed step the module ``MODULE``, phase 0 of
 ``modules``, at the start of every step; the clumps module then switches the inserted seeds' bodies on):

@@ -17,7 +17,7 @@ so ``mixture_step`` (= ``modules.step``) is, in order:
     5. error bits (engine); 6. the caller's modules' ``after`` (a device's outlets), then the
        clumps whose members all left are switched off.
 Everything is pure with static shapes: jit it, scan it (``engine.rollout(..., step_fn=mixture_step)``)
-or drive it with ``engine.run(..., step_fn=mixture_step)``. Read the modules' parameters and states
+or drive it with ``engine.run(..., hooks=engine.Hooks(mixture_step))``. Read the modules' parameters and states
 with ``bonds_params`` / ``bonds_state``, ``clumps_params`` / ``clumps_state``, ``factory_params`` /
 ``factory_state`` (None where the module is absent), or ``modules.params_of`` / ``state_of``.
 """

@@ -36,7 +36,7 @@ import numpy as np
 
 from . import bodies, factory, mixture
 from . import bonds as bonds_mod
-from .engine import max_time_step, run
+from .engine import Hooks, max_time_step, run
 from .errors import ConfigError, SimulationError
 from .geometry import CylinderInside, Intersection, Plane, RigidMotion, Wall
 from .materials import paper_materials
@@ -194,7 +194,7 @@ def run_repose(material: str = "seed", bodies_count: int = 150, cylinder_radius:
     def settle(system, state, t_min):
         t_end = None  # max_settle counts from the moment every body is in
         while True:
-            state = run(system, state, segment, segment=segment, step_fn=step)
+            state, _ = run(system, state, segment, segment, Hooks(step))
             v = vmax(state)
             fed = int(mixture.factory_state(system, state).next)
             if verbose:
@@ -216,7 +216,7 @@ def run_repose(material: str = "seed", bodies_count: int = 150, cylinder_radius:
     lift_to = fill + 0.02
     system = replace(system, walls=(floor, _tube(cylinder_radius, 0.0, lift_speed, t0, steel, dtype), rim))
     n_lift = int(np.ceil(lift_to / lift_speed / dt / segment)) * segment
-    state = run(system, state, n_lift, segment=segment, step_fn=step)
+    state, _ = run(system, state, n_lift, segment, Hooks(step))
     state = settle(system, state, float(state.time) + 0.1)
     p = state.particles
     act = np.asarray(p.active)

@@ -229,8 +229,8 @@ def test_feeding_at_a_mass_rate():
                           velocity=(0.0, 0.0, -1.0), dtype=F64)
     system, state = mixture.build(mix, MATS, 1e-5, walls=(FLOOR,), domain=((-0.1, -0.1, -0.01), (0.1, 0.1, 0.14)))
     rec = []
-    out = jaxdem.run(system, state, 10000, segment=100, step_fn=mixture.mixture_step,
-                     callback=lambda s: rec.append((float(mixture.factory_state(system, s).mass), float(s.time))))
+    out, _ = jaxdem.run(system, state, 10000, segment=100, hooks=jaxdem.Hooks(mixture.mixture_step),
+                        callback=lambda s, _: rec.append((float(mixture.factory_state(system, s).mass), float(s.time))))
     mass, time = np.asarray(rec).T
     big = max(mix.piece_mass)
     target = np.minimum(rate * time, mix.piece_mass.sum())

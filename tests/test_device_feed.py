@@ -141,7 +141,7 @@ def test_closed_slice_bodies_start_clear_of_the_blades():
 def fed_closed():
     """The closed slice over its whole feed time (0.3 s), float32: about 5 min here."""
     sep = sep_mod.build_separator(CLOSED, 110.0, 3.0, 5.0, plan=0, dtype=jnp.float32)
-    state, series = sep_mod.run(sep, machine_time=CLOSED.feed_time + 0.01, segment=226)
+    state, series = jaxdem.run(sep.system, sep.state, sep.steps(CLOSED.feed_time + 0.01, 226), 226, sep.hooks)
     return sep, state, series
 
 

@@ -19,9 +19,9 @@ from jaxdem.device.geometry import Design
 from jaxdem.device.outcomes import outcomes
 from jaxdem import mixture
 from jaxdem.device.separator import (REDUCED, build_custom, build_from_mixture, check_balance, device_state,
-                                     device_update, run, set_design)
+                                     device_update, set_design)
 from jaxdem.device.geometry import device_walls, make_design
-from jaxdem.engine import check
+from jaxdem.engine import check, run
 from jaxdem.errors import SimulationError
 from jaxdem.pytree import replace
 
@@ -42,7 +42,7 @@ def fed_run():
     design = make_design(70.0, 3.0, 5.0, DIMS, F64)
     walls = device_walls(design, DIMS, mats, dtype=F64)
     sep = build_from_mixture(CFG, design, mix, mats, walls, F64)
-    state, series = run(sep, machine_time=0.02, segment=200)
+    state, series = run(sep.system, sep.state, sep.steps(0.02, 200), 200, sep.hooks)
     return sep, state, series
 
 

@@ -17,8 +17,9 @@ import jaxdem  # noqa: E402
 from jaxdem.device import damage  # noqa: E402
 from jaxdem.device.geometry import screen_shape  # noqa: E402
 from jaxdem.device.outcomes import g2_at_scale  # noqa: E402
-from jaxdem.device.separator import (REDUCED, build_custom, device_params_of, device_state, run,  # noqa: E402
+from jaxdem.device.separator import (REDUCED, build_custom, device_params_of, device_state,  # noqa: E402
                                      screen_abrasion_power, screen_contact)
+from jaxdem.engine import run  # noqa: E402
 from jaxdem.errors import ConfigError  # noqa: E402
 from jaxdem.geometry import RigidMotion, Wall  # noqa: E402
 from jaxdem.pytree import replace  # noqa: E402
@@ -105,11 +106,11 @@ def test_device_step_integrates_the_abrasion_power():
     sep = make([np.array([0.05, 0, 0]) + (rs - r + d) * radial], [0.6 * circ])
     dp = device_params_of(sep.system)
     dt = float(sep.system.dt)
-    s1, _ = run(sep, machine_time=dt, segment=1)
+    s1, _ = run(sep.system, sep.state, 1, 1, sep.hooks)
     got = float(device_state(sep.system, s1).damage.abrasion[0])
     want = float(screen_abrasion_power(s1.particles, screen_contact(dp, s1.particles))[0]) * dt
     assert want > 0 and got == pytest.approx(want, rel=1e-12)
-    s2, _ = run(sep, machine_time=199 * dt, segment=199, state=s1)
+    s2, _ = run(sep.system, s1, 199, 199, sep.hooks)
     assert float(device_state(sep.system, s2).damage.abrasion[0]) > got
 
 

@@ -14,7 +14,8 @@ import pytest
 import jaxdem
 from jaxdem.bonds import make_bonds
 from jaxdem.device.geometry import Dimensions, screen_shape
-from jaxdem.device.separator import REDUCED, build_custom, device_state, run
+from jaxdem.device.separator import REDUCED, build_custom, device_state
+from jaxdem.engine import run
 from jaxdem.geometry import Plane, RigidMotion, Wall
 
 F64 = jnp.float64
@@ -99,7 +100,7 @@ def test_what_fits_passes_once_what_does_not_stays():
     assert max(p[0] for p in pos) < DIMS.length - 0.005
     bonds = make_bonds([3], [4], [2e-3], [1.8e9], [6e8], [np.inf], [np.inf], 8, dtype=F64)
     sep, mats = make(pos, rad, mat, vel, bonds=bonds)
-    st, series = run(sep, machine_time=300 * 2e-5, segment=100)
+    st, series = run(sep.system, sep.state, sep.steps(300 * 2e-5, 100), 100, sep.hooks)
     ds = device_state(sep.system, st)
     act = np.asarray(st.particles.active)
     ext = np.asarray(ds.exit)

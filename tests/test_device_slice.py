@@ -90,9 +90,10 @@ def test_continuous_helix_is_unchanged_without_segments():
 @pytest.fixture(scope="module")
 def fed_slice():
     """The production slice's feed over its first 0.06 s (a fifth of the feed time), float32."""
-    from jaxdem.device.separator import build_separator, run
+    from jaxdem.device.separator import build_separator
+    from jaxdem.engine import run
     sep = build_separator(SLICE, 110.0, 3.0, 5.0, plan=0, dtype=jnp.float32)
-    state, series = run(sep, machine_time=0.06, segment=226)
+    state, series = run(sep.system, sep.state, sep.steps(0.06, 226), 226, sep.hooks)
     return sep, state, series
 
 

@@ -88,7 +88,7 @@ def test_neighbour_list_matches_brute_force_through_overflow():
     system, state = jaxdem.build(p, mats, DT, gravity=(0, 0, 0), skin=0.5 * R)
     k0 = state.nbrs.idx.shape[1]
     contacts = []
-    final = jaxdem.run(system, state, N_STEPS, segment=100, callback=lambda s: contacts.append(int(s.n_contacts)))
+    final, _ = jaxdem.run(system, state, N_STEPS, segment=100, callback=lambda s, _: contacts.append(int(s.n_contacts)))
     k1 = final.nbrs.idx.shape[1]
     assert k1 > k0  # the first list overflowed and the driver reallocated
     # dense at the end: every sphere touches others, the list holds many partners
@@ -161,7 +161,7 @@ def test_static_friction_survives_rebuilds():
     for name, skin, drop in (("rebuilt", R, False), ("wide", 6 * R, False), ("forgetful", R, True)):
         system, state = stack_on_incline(skin)
         state = jaxdem.pytree.replace(state, extra=jnp.zeros(2, jnp.int32))
-        runs[name] = jaxdem.run(system, state, n, segment=1000, step_fn=counting(jaxdem.step, drop))
+        runs[name] = jaxdem.run(system, state, n, 1000, jaxdem.Hooks(counting(jaxdem.step, drop)))[0]
     rebuilds, reorders = (int(c) for c in runs["rebuilt"].extra)
     assert rebuilds >= 20 and reorders >= 4
     assert int(runs["wide"].extra[0]) < rebuilds
@@ -266,7 +266,7 @@ def test_driver_reports_each_reallocation_and_never_shrinks_a_buffer():
     p, mats = collapsing_lattice()
     system, state = jaxdem.build(p, mats, DT, gravity=(0, 0, 0), skin=0.5 * R)
     events = []
-    final, _ = jaxdem.drive(system, state, 300, segment=100, on_reallocate=events.append)
+    final, _ = jaxdem.run(system, state, 300, segment=100, on_reallocate=events.append)
     assert events, "the collapsing lattice overflows its first list"
     for e in events:
         assert e["kind"] in ("row", "cell", "row+cell") and 0 <= e["step"] < 300

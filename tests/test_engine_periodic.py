@@ -38,9 +38,9 @@ def _case(shift=0.0, drift=3.0):
 @pytest.fixture(scope="module")
 def runs():
     sys0, st0 = _case()
-    a = jaxdem.run(sys0, st0, STEPS)
+    a, _ = jaxdem.run(sys0, st0, STEPS)
     sys1, st1 = _case(shift=0.37 * PERIOD)
-    b = jaxdem.run(sys1, st1, STEPS)
+    b, _ = jaxdem.run(sys1, st1, STEPS)
     return (sys0, st0, a), (sys1, st1, b)
 
 

@@ -18,7 +18,8 @@ import jaxdem
 from jaxdem import factory
 from jaxdem.bodies import FleshBonds
 from jaxdem.device.geometry import device_walls, make_design
-from jaxdem.device.separator import REDUCED, build_from_mixture, run
+from jaxdem.device.separator import REDUCED, build_from_mixture
+from jaxdem.engine import run
 
 F64 = jnp.float64
 REFERENCE = Path(__file__).parent / "data" / "device_reference.npz"
@@ -39,7 +40,7 @@ def run_case(device_state, bonds_state, factory_state):
                           flesh_options={"bonds": FleshBonds(sigma_c=2e4, tau_c=2e4)}, dtype=F64)
     design = make_design(70.0, 3.0, 5.0, cfg.dims, F64)
     sep = build_from_mixture(cfg, design, mix, mats, device_walls(design, cfg.dims, mats, dtype=F64), F64)
-    state, series = run(sep, machine_time=(N_STEPS - 50) * float(sep.system.dt), segment=200)
+    state, series = run(sep.system, sep.state, sep.steps((N_STEPS - 50) * float(sep.system.dt), 200), 200, sep.hooks)
     ds, bs, fs = device_state(sep.system, state), bonds_state(sep.system, state), factory_state(sep.system, state)
     p = state.particles
     out = {"step": state.step, "fed_n": ds.fed_n, "inside_n": ds.inside_n, "juice_n": ds.juice_n,

@@ -163,11 +163,13 @@ def g2_at_scale(loads: dict, scale, modulus=damage_mod.WEIBULL_MODULUS, basis: s
             "G2_smooth": damage_mod.scratch_rate(prob, mass, sample)}
 
 
-def g2_concentration(loads: dict, scale, top: int = 10, modulus=damage_mod.WEIBULL_MODULUS) -> float | None:
+def g2_concentration(loads: dict, scale, top: int = 10, modulus=damage_mod.WEIBULL_MODULUS,
+                     measure: damage_mod.ScratchMeasure = damage_mod.PEAK_FORCE) -> float | None:
     """The share of the smooth product-basis G2 (``g2_at_scale``) carried by the ``top`` seeds
     with the largest m_b P_b: how few loading events decide a run's G2 (1: all of it). None
-    where no fed seed has P_b > 0."""
-    prob = np.asarray(scratch_probability(jnp.asarray(loads["load_sum"]), scale, modulus), float)
+    where no fed seed has P_b > 0. ``measure`` and ``scale`` as in ``g2_at_scale``."""
+    k = modulus if measure is damage_mod.PEAK_FORCE else measure.exponent
+    prob = np.asarray(scratch_probability(jnp.asarray(loads[measure.key]), scale, k), float)
     w = np.where(np.asarray(loads["fed"], bool), np.asarray(loads["mass"], float), 0.0) * prob
     tot = float(w.sum())
     return float(np.sort(w)[::-1][:int(top)].sum() / tot) if tot > 0 else None

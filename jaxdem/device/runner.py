@@ -20,8 +20,9 @@ from .. import mixture as mixture_mod
 from . import damage as damage_mod
 from . import io as dio
 from .outcomes import outcomes_numpy, seed_loads
-from .separator import (CONFIGS, SeparatorConfig, build_separator, device_params_of, drain_depth, perforated_area, run,
+from .separator import (CONFIGS, SeparatorConfig, build_separator, device_params_of, drain_depth, perforated_area,
                         whole_segment_steps)
+from ..engine import run
 
 #: Samples of the time series kept in a run's JSON (the Figure 12 analogue).
 SERIES_SAMPLES = 200
@@ -164,7 +165,8 @@ def run_case(case: Case, config: SeparatorConfig | None = None, out: str | Path 
         last[0] = done
 
     reallocations: list = []
-    state, series = run(sep, machine_time=t_run, segment=seg, callback=on_segment, on_reallocate=reallocations.append)
+    state, series = run(sep.system, sep.state, sep.steps(t_run, seg), seg, sep.hooks, callback=on_segment,
+                        on_reallocate=reallocations.append)
     jax.block_until_ready(state.particles.pos)
     wall = _time.perf_counter() - t0
     if bar is not None:

@@ -608,6 +608,21 @@ class Separator:
     def n_steps_per_second(self) -> int:
         return int(round(1.0 / float(self.system.dt)))
 
+    @property
+    def hooks(self):
+        """The device's ``engine.Hooks`` for the host driver ``engine.run``: its step, the per-step
+        ``diagnostics`` (the series of a run) and the integer mass balance (``check_balance``),
+        checked after each segment. A run of the device:
+            state, series = engine.run(sep.system, sep.state, sep.steps(), segment, sep.hooks)"""
+        from ..engine import Hooks
+        return Hooks(self.step, diagnostics, partial(check_balance, self.system))
+
+    def steps(self, machine_time: float | None = None, segment: int = 200) -> int:
+        """Steps for ``machine_time`` s (default the config's), rounded up to whole segments
+        (``whole_segment_steps``: by less than ``segment`` steps)."""
+        t = self.config.machine_time if machine_time is None else float(machine_time)
+        return whole_segment_steps(t, float(self.system.dt), segment)
+
 
 def _domain(dims: Dimensions, margin: float = 0.02):
     rs = dims.screen_radius
@@ -776,20 +791,3 @@ def whole_segment_steps(machine_time: float, dt: float, segment: int) -> int:
     """Steps for ``machine_time`` rounded up to whole segments: a shorter last segment would
     compile the segment a second time (~1 min)."""
     return int(math.ceil(round(machine_time / dt, 6) / segment)) * segment
-
-
-def run(sep: Separator, machine_time: float | None = None, segment: int = 200, callback=None, state: State | None = None,
-        max_retries: int = 6, on_reallocate=None):
-    """Advance the device for ``machine_time`` s (default the config's; rounded up to whole
-    segments, i.e. by less than ``segment`` steps). Returns
-    ``(state, series)``: ``series`` maps each ``diagnostics`` key to a per-step numpy array.
-    Re-runs a segment with a larger neighbour list on overflow; raises SimulationError naming the
-    step and the particle for a lost (escaped) or non-finite particle, or on a mass-balance break.
-    ``callback(state, steps_done)`` runs after each accepted segment (progress bars, snapshots);
-    ``on_reallocate(event)`` after each neighbour reallocation (``engine.drive``)."""
-    from ..engine import drive
-    state = sep.state if state is None else state
-    t = sep.config.machine_time if machine_time is None else float(machine_time)
-    n_steps = whole_segment_steps(t, float(sep.system.dt), segment)
-    return drive(sep.system, state, n_steps, segment, callback, sep.step, max_retries, observe=diagnostics,
-                 host_check=partial(check_balance, sep.system), on_reallocate=on_reallocate)

@@ -10,7 +10,7 @@ model maps the rates to G1 and G2 at the end of the production protocol.
 Snapshots and re-warming (:class:`Snapshots`, :func:`collect_snapshots`, :meth:`DeviceWindow.rewarm`)
 ------------------------------------------------------------------------------------------------
 A forward run at the current design (float64) warms up for ``warmup`` steps, then saves S
-states ``spacing`` steps apart (``separator.run``: neighbour-list retries, error and balance
+states ``spacing`` steps apart (``engine.run``: neighbour-list retries, error and balance
 checks). After each design move the optimiser calls ``rewarm(x)``. **Rule:** every snapshot is
 advanced W = ``WindowConfig.rewarm_steps`` steps with the production step at the new design x,
 starting from the latest snapshot (``anchor="latest"``: the states follow the design as it moves,
@@ -168,12 +168,12 @@ from .. import errors as errors_mod
 from .. import mixture as mixture_mod
 from .. import modules
 from ..contact.base import safe_norm
-from ..engine import State, System, rollout
+from ..engine import State, System, rollout, run as engine_run
 from ..errors import ConfigError, SimulationError
 from ..pytree import pytree_dataclass, replace
 from . import damage as damage_mod
 from .geometry import Design, in_chute
-from .separator import (SLICE, Separator, SeparatorConfig, device_params_of, device_state, is_flesh, run as run_device,
+from .separator import (SLICE, Separator, SeparatorConfig, device_params_of, device_state, is_flesh,
                         set_design, sieve_tolerance)
 
 __all__ = ["Protocol", "WindowConfig", "Snapshots", "DeviceWindow", "design_from_coded", "survival",
@@ -572,7 +572,7 @@ def common_neighbours(system: System, states: list, headroom: float = 0.25) -> l
 
 def collect_snapshots(sep: Separator, count: int, warmup: int, spacing: int, state: State | None = None) -> Snapshots:
     """Run ``sep`` forward ``warmup`` steps (rounded up to whole ``spacing`` segments), then save
-    ``count`` states ``spacing`` steps apart (``separator.run``: retries on neighbour overflow,
+    ``count`` states ``spacing`` steps apart (``engine.run`` with ``Separator.hooks``: retries on neighbour overflow,
     SimulationError on lost particles or a broken balance), on one neighbour-list layout with
     headroom (:func:`common_neighbours`)."""
     for name, v, lo in (("count", count, 1), ("warmup", warmup, 0), ("spacing", spacing, 1)):
@@ -582,10 +582,10 @@ def collect_snapshots(sep: Separator, count: int, warmup: int, spacing: int, sta
     st = sep.state if state is None else state
     n_warm = int(math.ceil(warmup / spacing)) * spacing
     if n_warm:
-        st, _ = run_device(sep, machine_time=n_warm * dt, segment=spacing, state=st)
+        st, _ = engine_run(sep.system, st, n_warm, spacing, sep.hooks)
     snaps = []
     for _ in range(count):
-        st, _ = run_device(sep, machine_time=spacing * dt, segment=spacing, state=st)
+        st, _ = engine_run(sep.system, st, spacing, spacing, sep.hooks)
         snaps.append(st)
     speed = float(device_params_of(sep.system).design.speed)
     dtype = sep.system.dt.dtype
@@ -1164,14 +1164,15 @@ def replicate_reliability(runs) -> dict:
     return out
 
 
-def _concentration(run, scale):
-    """``outcomes.g2_concentration`` of a full run at F0 = ``scale``; None without either."""
+def _concentration(run, scale, measure=damage_mod.PEAK_FORCE):
+    """``outcomes.g2_concentration`` of a full run on ``measure`` at ``scale``; None without either
+    (or where the run does not carry the measure)."""
     from . import calibration as cal_mod
     from .outcomes import g2_concentration
-    if scale is None or not run.get("seed_loads"):
+    if scale is None or not cal_mod.has_measure(run, measure):
         return None
-    loads, modulus = cal_mod._loads(run)
-    return g2_concentration(loads, scale, modulus=modulus)
+    loads, modulus = cal_mod._loads(run, measure)
+    return g2_concentration(loads, scale, modulus=modulus, measure=measure)
 
 
 def _mean_or_none(vals):
@@ -1179,15 +1180,16 @@ def _mean_or_none(vals):
     return float(np.mean(vals)) if vals else None
 
 
-def sieving_rate_check(results, runs, scale: float | None = None) -> dict:
+def sieving_rate_check(results, runs, scale: float | None = None, measure=damage_mod.PEAK_FORCE) -> dict:
     """Where G1's tracking fails (issue 12 section 2): per design, the window's sieving rate k
     (anchored, per snapshot, and the unscaled ``k_window``) against the full runs' own late rate
     (``late_sieving_rate`` after the first snapshot's time, per plan) and their hard G1, with
     Spearman's rank correlation over the designs of hard G1 against each rate (G1 falls as k
     rises, so tracking means rho near -1). Beside them the window's hard-sieve rate per snapshot
     and, for G2, the anchored mean seed hazard per snapshot with its spread in decades
-    (log10 max / min), and with ``scale`` (F0, N) the share of the full runs' smooth G2 that
-    their 10 most-loaded seeds carry (``outcomes.g2_concentration``, mean over plans).
+    (log10 max / min), and with ``scale`` (in ``measure``'s unit: F0 in N for the peak-force sum,
+    J for the energies) the share of the full runs' smooth G2 that their 10 most-loaded seeds
+    carry (``outcomes.g2_concentration`` on ``measure``, mean over plans).
     ``results``: ``experiments.window_production`` records; ``runs``: the full-run records of the production model (``report._at_model``)."""
     from scipy.stats import spearmanr
     from .report import design_of
@@ -1210,7 +1212,7 @@ def sieving_rate_check(results, runs, scale: float | None = None) -> dict:
                      "k_anchored_se": _finite_or_none(k.std(ddof=1) / math.sqrt(len(k))) if len(k) > 1 else None,
                      "k_late": late, "k_late_mean": float(np.mean(late)) if late else None,
                      "hard_G1": r["hard"]["G1_mean"], "plans": len(late),
-                     "g2_top10_share": _mean_or_none([_concentration(x, scale) for x in mine]),
+                     "g2_top10_share": _mean_or_none([_concentration(x, scale, measure) for x in mine]),
                      "seeds_fed": _mean_or_none([float(np.sum(x["seed_loads"]["fed"])) for x in mine if x.get("seed_loads")])})
     ok = [x for x in rows if x["k_late_mean"] is not None]
     out = {"rows": rows, "rho_late": None, "rho_window": None, "designs": len(ok)}
