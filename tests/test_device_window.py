@@ -351,6 +351,37 @@ def test_rewarm_rule(small):
 
 
 @pytest.mark.slow  # the small case's snapshots: ~2 min to set up, run with -m slow
+def test_rewarm_drift_at_a_fixed_design(small):
+    """rewarm_drift: row 0 is the window's value before any re-warm (same key: 1e-12), each row's
+    machine time is W dt later than the one before (1e-12 s), each later row equals a re-warm then
+    a value by hand, and with 3 rows the slope is (y2 - y0) / 2 (least squares on 0, 1, 2)."""
+    obj, win = small
+    saved = win.snapshots, win.moves
+    key = jax.random.PRNGKey(3)
+    x = jnp.asarray([0.2, -0.1, 0.3], F64)
+    try:
+        v0, _ = win.value(x, key)
+        res = W.rewarm_drift(win, x, key, 2)
+        rows = res["rows"]
+        assert [r["move"] for r in rows] == [0, 1, 2] and res["anchor"] == win.config.anchor
+        assert rows[0]["objective"] == pytest.approx(float(v0), rel=1e-12)
+        step = win.config.rewarm_steps * float(win.sep.system.dt)
+        for a, b in zip(rows, rows[1:]):
+            assert b["machine_time_s"] - a["machine_time_s"] == pytest.approx(step, abs=1e-12)
+        for q in ("objective", "G1", "G2"):
+            assert res["slope"][q]["per_move"] == pytest.approx((rows[2][q] - rows[0][q]) / 2, rel=1e-9, abs=1e-12)
+        assert res["design"] == pytest.approx([118.0, 2.8, 6.5], rel=1e-12)
+        win.snapshots, win.moves = saved
+        win.rewarm(x)
+        v1, _ = win.value(x, key)
+        assert rows[1]["objective"] == pytest.approx(float(v1), rel=1e-12)
+        with pytest.raises(ConfigError, match="moves: must be a positive integer"):
+            W.rewarm_drift(win, x, key, 0)
+    finally:
+        win.snapshots, win.moves = saved
+
+
+@pytest.mark.slow  # the small case's snapshots: ~2 min to set up, run with -m slow
 def test_nonfinite_gradient_names_iteration_and_window(small):
     """A non-finite gradient from the window stops the optimiser naming the iteration and the
     window (its snapshots' move count and machine times)."""

@@ -179,7 +179,7 @@ from .separator import (SLICE, Separator, SeparatorConfig, device_params_of, dev
 __all__ = ["Protocol", "WindowConfig", "Snapshots", "DeviceWindow", "design_from_coded", "survival",
            "surrogate_responses", "window_rates", "free_factor", "screen_band", "sliding_speed", "seed_hazard",
            "collect_snapshots", "common_neighbours", "scale_rates", "solve_scales", "hard_outcomes", "load_scales", "tracking",
-           "ANCHOR_PATH", "bottom_case", "make_window", "make_objective", "device_window",
+           "ANCHOR_PATH", "rewarm_drift", "bottom_case", "make_window", "make_objective", "device_window",
            "gradient_statistics", "horizon_study", "mean_responses", "delta_pseudo_values", "DEFAULT_MODE", "DEFAULT_BAND_WIDTH",
            "DEFAULT_BOND_SMOOTH", "RESPONSES"]
 
@@ -913,6 +913,39 @@ def horizon_study(sep: Separator, snapshots: Snapshots, protocol: Protocol, hori
                     "memory": {m: win.memory(m) for m in ("value", "forward", "reverse")}}
     return {"horizons": [int(h) for h in horizons], "rows": rows, "cost": cost,
             "snapshot_time_s": np.asarray(snapshots.machine_time).tolist(), "dt_s": float(sep.system.dt)}
+
+
+def rewarm_drift(win: DeviceWindow, x, key, moves: int) -> dict:
+    """The optimiser's re-warming at a fixed design (issue 12, section 4: design moves re-warm the
+    snapshots). At coded ``x``, the anchored surrogate after m = 0 .. ``moves`` re-warms
+    (``DeviceWindow.rewarm(x)``; with ``anchor="latest"`` each advances every snapshot's machine
+    time by W dt, W = ``rewarm_steps``): per m the objective f = 1 - D, G1, G2 (the K-mean model,
+    same key: the same snapshots) and the snapshots' mean machine time. ``slope``: the
+    least-squares change of f, G1 and G2 per move with its se (ddof 2; None under 3 rows). A
+    design's effect on f along an optimiser's path is read against this drift, which the path
+    carries whatever the design does. Leaves ``win`` re-warmed ``moves`` times."""
+    if not (isinstance(moves, (int, np.integer)) and moves >= 1):
+        raise ConfigError(f"moves: must be a positive integer, got {moves!r}")
+    rows = []
+    for m in range(int(moves) + 1):
+        if m:
+            win.rewarm(x)
+        v, aux = win.value(x, key)
+        rows.append({"move": m, "machine_time_s": float(np.mean(np.asarray(win.snapshots.machine_time))),
+                     "objective": float(v), "G1": aux["responses"]["G1"], "G2": aux["responses"]["G2"],
+                     "desirability": aux["desirability"]})
+    mv = np.array([r["move"] for r in rows], float)
+    slope = {}
+    for q in ("objective", "G1", "G2"):
+        y = np.array([r[q] for r in rows], float)
+        b, a = np.polyfit(mv, y, 1)
+        res = y - (a + b * mv)
+        se = (float(np.sqrt(res @ res / (len(y) - 2) / np.sum((mv - mv.mean()) ** 2))) if len(y) > 2 else None)
+        slope[q] = {"per_move": float(b), "se": se}
+    xc = np.asarray(x, float)
+    return {"design": (0.5 * (_CODED_LO + _CODED_HI) + xc * 0.5 * (_CODED_HI - _CODED_LO)).tolist(),
+            "x_coded": xc.tolist(), "moves": int(moves), "rewarm_steps": int(win.config.rewarm_steps),
+            "anchor": win.config.anchor, "dt_s": float(win.sep.system.dt), "rows": rows, "slope": slope}
 
 
 # ---------------------------------------------------------------- anchor data
