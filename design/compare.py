@@ -27,7 +27,7 @@ from .desirability import Goal, desirability, overall
 from .doe import natural_to_coded
 from .rsm import term_matrix
 
-__all__ = ["RSMSurface", "load_surface", "compare_run", "compare_runs", "hard_desirability", "difference", "markdown",
+__all__ = ["RSMSurface", "load_surface", "compare_run", "compare_runs", "hard_desirability", "difference", "verdict", "verdict_lines", "markdown",
            "figure"]
 
 from . import optimise
@@ -101,6 +101,7 @@ def compare_run(run: Mapping, surface: RSMSurface, label: str = "") -> dict:
             "rsm_at_start": at(0), "rsm_at_final": at(1), "rsm_at_reference": at(2),
             "surrogate_final": {k: float(final[k]) for k in ("G1", "G2", "desirability")},
             "iterates": len(traj), "cost": dict(run["cost"]),
+            "objective_path": [float(t["objective"]) for t in traj if t.get("objective") is not None],
             "trajectory_coded": [_coded(t).tolist() for t in traj]}
 
 
@@ -136,12 +137,56 @@ def compare_runs(runs: Mapping[str, Mapping], surface: RSMSurface, hard_at=None)
            "runs": {k: compare_run(r, surface, k) for k, r in sorted(runs.items())}}
     if hard_at is not None:
         out["hard_at_reference"] = hard_desirability(hard_at(surface.optimum), surface)
-        ref = out["hard_at_reference"]
+        out["hard_at_paper"] = hard_desirability(hard_at(PAPER_POINT), surface)
+        pairs = (("G1", "G1"), ("G2", "G2"), ("D", "desirability_per_plan"))
         for r in out["runs"].values():
             r["hard_at_final"] = h = hard_desirability(hard_at(r["final"]), surface)
-            if h is not None and ref is not None:
-                r["final_minus_reference"] = {q: difference(h, ref, k) for q, k in
-                                              (("G1", "G1"), ("G2", "G2"), ("D", "desirability_per_plan"))}
+            for name, other in (("reference", out["hard_at_reference"]), ("paper", out["hard_at_paper"])):
+                if h is not None and other is not None:
+                    r[f"final_minus_{name}"] = {q: difference(h, other, k) for q, k in pairs}
+    return out
+
+
+def verdict(summary: dict, rsm_runs: int | None = None) -> dict:
+    """The plain answer of issue 12 section 6, from ``summary`` (``compare_runs`` with full runs):
+    per run whether its final design's full-run D is resolved above, below or not apart from the
+    RSM optimum's and the paper point's (``difference`` at 2 se, >= 3 plans each side); the best
+    final by full-run D; the runs' cost in full-run equivalents against ``rsm_runs`` (the RSM
+    campaign's full runs)."""
+    rows = {}
+    for k, r in summary["runs"].items():
+        row = {"full_run_D": None if r.get("hard_at_final") is None else r["hard_at_final"]["desirability"],
+               "cost": r["cost"].get("work_full_run_equivalents") or r["cost"].get("full_run_equivalents")}
+        for name in ("reference", "paper"):
+            d = (r.get(f"final_minus_{name}") or {}).get("D")
+            row[f"against_{name}"] = ("not compared (fewer than 3 plans)" if d is None else
+                                      ("better" if d["difference"] > 0 else "worse") if d["resolved"] else "not resolved")
+        rows[k] = row
+    scored = {k: v for k, v in rows.items() if v["full_run_D"] is not None}
+    best = max(scored, key=lambda k: scored[k]["full_run_D"]) if scored else None
+    costs = [v["cost"] for v in rows.values() if v["cost"] is not None]
+    return {"runs": rows, "best": best, "cost_total": float(sum(costs)) if costs else None,
+            "cost_max": float(max(costs)) if costs else None, "rsm_runs": rsm_runs}
+
+
+def verdict_lines(v: dict, summary: dict) -> list[str]:
+    """Markdown sentences of ``verdict``, every number from it and ``summary``."""
+    ref, pap = summary.get("hard_at_reference"), summary.get("hard_at_paper")
+    out = []
+    if pap is not None:
+        out.append(f"Full runs at the paper's 117.53/5/10: G1 {pap['G1_mean']:.2f} %, G2 {pap['G2_mean']:.2f} %, "
+                   f"D {pap['desirability']:.3f} ({pap['n']} plan(s)).")
+    for k, r in v["runs"].items():
+        out.append(f"{k}: full-run D at its final {'n/a' if r['full_run_D'] is None else format(r['full_run_D'], '.3f')}; "
+                   f"against the RSM optimum's full runs {r['against_reference']}; against the paper point's "
+                   f"{r['against_paper']}.")
+    if v["best"] is not None:
+        out.append(f"Best final by full-run D: {v['best']} ({v['runs'][v['best']]['full_run_D']:.3f}"
+                   + ("" if ref is None else f", the RSM optimum's {ref['desirability']:.3f}") + ").")
+    if v["cost_max"] is not None and v["rsm_runs"]:
+        out.append(f"Cost: each optimiser run {v['cost_max']:.2f} full-run equivalents at most "
+                   f"({v['cost_total']:.2f} for all {len(v['runs'])}), against {v['rsm_runs']} full runs for the RSM "
+                   "surface; the confirmation runs at each final (3 plans) are not counted in either.")
     return out
 
 
@@ -172,6 +217,14 @@ def markdown(summary: dict) -> str:
         if all(fm.get(q) for q in ("G1", "G2", "D")):
             lines.append("")
             lines.append(f"{k}, full runs at its final design minus at the RSM optimum (plans {fm['G1']['plans']}): " +
+                         "; ".join(f"{q} {fm[q]['difference']:+.3f} +- {fm[q]['se']:.3f} "
+                                   f"({'resolved' if fm[q]['resolved'] else 'not resolved'} at 2 se)"
+                                   for q in ("G1", "G2", "D")) + ".")
+    for k, r in summary["runs"].items():
+        fm = r.get("final_minus_paper") or {}
+        if all(fm.get(q) for q in ("G1", "G2", "D")):
+            lines.append("")
+            lines.append(f"{k}, full runs at its final design minus at the paper's 117.53/5/10 (plans {fm['G1']['plans']}): " +
                          "; ".join(f"{q} {fm[q]['difference']:+.3f} +- {fm[q]['se']:.3f} "
                                    f"({'resolved' if fm[q]['resolved'] else 'not resolved'} at 2 se)"
                                    for q in ("G1", "G2", "D")) + ".")

@@ -65,3 +65,34 @@ def test_difference_is_welch_and_needs_three_plans():
     assert d["difference"] == pytest.approx(-4.0)
     assert d["se"] == pytest.approx(np.sqrt(1.0 / 3 + 4.0 / 3), rel=1e-12) and d["resolved"]
     assert C.difference({"G1": [1.0, 2.0]}, b, "G1") is None
+
+
+def test_verdict_on_constructed_full_runs():
+    """verdict: a final whose full runs beat the RSM optimum's beyond 2 se is "better", one inside
+    the scatter "not resolved", one with 2 plans "not compared"; the best final is the one with
+    the largest full-run D; the paper point is compared the same way."""
+    s = C.load_surface()
+    g1 = s.goals["G1"]
+    lo, hi = float(g1.low), float(g1.high)
+    good = [lo + 0.05 * (hi - lo)] * 3                         # near the best bound of G1
+    poor = [lo + 0.6 * (hi - lo), lo + 0.7 * (hi - lo), lo + 0.65 * (hi - lo)]
+    g2 = s.goals["G2"]
+    l2 = float(g2.low)
+    mk = lambda a, g1v, n: {"design": [a, 3.0, 5.0], "plans": list(range(n)), "n": n, "G1": g1v[:n],
+                            "G1_mean": float(np.mean(g1v[:n])), "G2": [l2] * n, "G2_mean": l2}
+    at = {100.0: mk(100.0, good, 3), 120.0: mk(120.0, [v + 0.01 for v in poor], 3), 140.0: mk(140.0, good, 2),
+          s.optimum["A"]: mk(s.optimum["A"], poor, 3), C.PAPER_POINT["A"]: mk(C.PAPER_POINT["A"], poor, 3)}
+    run = lambda a: {"trajectory": [{"A": 110.0, "B": 3.0, "C": 5.0}],
+                     "final": {"A": a, "B": 3.0, "C": 5.0, "G1": 1.0, "G2": 2.0, "desirability": 0.5},
+                     "cost": {"forward_steps": 10, "full_run_equivalents": 1.0, "work_full_run_equivalents": 1.25,
+                              "wall_s": 3.0}}
+    summary = C.compare_runs({"a": run(100.0), "b": run(120.0), "c": run(140.0)}, s,
+                             hard_at=lambda d: at.get(float(d["A"])))
+    v = C.verdict(summary, rsm_runs=26)
+    assert v["runs"]["a"]["against_reference"] == "better" and v["runs"]["a"]["against_paper"] == "better"
+    assert v["runs"]["b"]["against_reference"] == "not resolved"
+    assert v["runs"]["c"]["against_reference"].startswith("not compared")
+    assert v["best"] in ("a", "c") and v["runs"]["a"]["full_run_D"] > v["runs"]["b"]["full_run_D"]
+    assert v["cost_total"] == pytest.approx(3.75) and v["cost_max"] == pytest.approx(1.25)
+    text = "\n".join(C.verdict_lines(v, summary))
+    assert "26 full runs" in text and "a: full-run D" in text
