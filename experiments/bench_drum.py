@@ -154,21 +154,21 @@ def run_jaxdem(n: int, settle: int, spin_steps: int, timed: int, segment: int = 
     log(f"compile ~{compile_s:.1f} s, segment of {segment} steps {t2 - t1:.2f} s")
 
     t_settle = time.perf_counter()
-    state = jaxdem.run(system, state, settle, segment=segment)
+    state, _ = jaxdem.run(system, state, settle, segment=segment)
     t_settle = time.perf_counter() - t_settle
     settled = bed_figures(state)
     log(f"settled in {t_settle:.1f} s: {settled}")
     system = spin(system, RPM)
     t_spin = time.perf_counter()
-    state = jaxdem.run(system, state, spin_steps, segment=segment)
+    state, _ = jaxdem.run(system, state, spin_steps, segment=segment)
     jax.block_until_ready(state)
     t_spin = time.perf_counter() - t_spin
     log(f"spun in {t_spin:.1f} s: {bed_figures(state)}")
 
     samples = []
     t_timed = time.perf_counter()
-    state = jaxdem.run(system, state, timed, segment=segment,
-                       callback=lambda s: samples.append(int(s.n_contacts)))
+    state, _ = jaxdem.run(system, state, timed, segment=segment,
+                          callback=lambda s, _: samples.append(int(s.n_contacts)))
     jax.block_until_ready(state)
     t_timed = time.perf_counter() - t_timed
     final = bed_figures(state)

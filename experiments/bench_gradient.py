@@ -43,7 +43,7 @@ def setup(n: int, rpm: float, dtype, settle: int):
     """The drum case, settled at rest for ``settle`` steps (forward only, not differentiated)."""
     system, state = make_case(n, dtype, length=0.014)
     if settle:
-        state = jaxdem.run(system, state, settle, segment=min(settle, 500))
+        state, _ = jaxdem.run(system, state, settle, segment=min(settle, 500))
     omega = jnp.asarray(rpm * 2.0 * np.pi / 60.0, dtype)
     mu = jnp.asarray(system.materials.friction[0, 0], dtype)
     e = jnp.asarray(system.materials.restitution[0, 0], dtype)

@@ -54,7 +54,7 @@ def _compare(final, alone):
 def test_batch_equals_each_members_own_run_through_overflow():
     built = [member(*c) for c in CASES]
     k0 = built[0][1].nbrs.idx.shape[1]
-    alone = [jaxdem.run(sy, st, STEPS, segment=100) for sy, st in built]
+    alone = [jaxdem.run(sy, st, STEPS, segment=100)[0] for sy, st in built]
     assert all(a.nbrs.idx.shape[1] > k0 for a in alone)  # the members' own runs reallocated
     final = batch.drive(batch.stack([sy for sy, _ in built]), batch.stack([st for _, st in built]), STEPS, segment=100)
     assert final.nbrs.idx.shape[-1] > k0
@@ -63,14 +63,14 @@ def test_batch_equals_each_members_own_run_through_overflow():
 
 def test_padding_a_list_changes_no_dynamics():
     system, state = member(2, 0.5)
-    state = jaxdem.run(system, state, 200, segment=100)  # dense: a list with partners
+    state, _ = jaxdem.run(system, state, 200, segment=100)  # dense: a list with partners
     wide = batch.common_width([state, replace(state, nbrs=state.nbrs.set(
         idx=jnp.pad(state.nbrs.idx, ((0, 0), (0, 9)), constant_values=64), max_occupancy=state.nbrs.idx.shape[1] + 9),
         pair_hist=jax.tree_util.tree_map(lambda a: jnp.pad(a, ((0, 0), (0, 9)) + ((0, 0),) * (a.ndim - 2)),
                                          state.pair_hist))])[0]
     assert wide.nbrs.idx.shape[1] == state.nbrs.idx.shape[1] + 9
-    a = jaxdem.run(system, state, 100, segment=100)
-    b = jaxdem.run(system, wide, 100, segment=100)
+    a, _ = jaxdem.run(system, state, 100, segment=100)
+    b, _ = jaxdem.run(system, wide, 100, segment=100)
     np.testing.assert_array_equal(np.asarray(a.particles.pos), np.asarray(b.particles.pos))
     np.testing.assert_array_equal(np.asarray(a.pair_hist.shear[:, :a.nbrs.idx.shape[1]]),
                                   np.asarray(b.pair_hist.shear[:, :a.nbrs.idx.shape[1]]))
@@ -93,7 +93,7 @@ def test_two_devices_shard_the_batch_and_match_the_members_own_runs(tmp_path):
         import jaxdem
         assert len(jax.devices()) == 2, jax.devices()
         built = [t.member(*c) for c in t.CASES]
-        alone = [jaxdem.run(sy, st, t.STEPS, segment=100) for sy, st in built]
+        alone = [jaxdem.run(sy, st, t.STEPS, segment=100)[0] for sy, st in built]
         assert len(batch.devices_for(2)) == 2
         final = batch.drive(batch.stack([sy for sy, _ in built]), batch.stack([st for _, st in built]), t.STEPS,
                             segment=100)

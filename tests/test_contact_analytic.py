@@ -92,7 +92,7 @@ def test_engine_matches_simulate_impact_chung_ooi_test1():
         return jaxdem.pytree.replace(s, extra=jnp.maximum(s.extra, jnp.stack([overlap, s.force[0, 2]])))
 
     state = jaxdem.pytree.replace(state, extra=jnp.zeros(2, F64))
-    state = jaxdem.run(system, state, n, segment=n // 2, step_fn=step_recording)
+    state, _ = jaxdem.run(system, state, n, segment=n // 2, hooks=jaxdem.Hooks(step_recording))
     max_overlap, max_force = (float(x) for x in state.extra)
     ref = simulate_impact(hertz_mindlin(), case, dt, n, "pair")
     assert max_overlap == pytest.approx(float(ref["max_overlap"]), rel=1e-9)

@@ -63,7 +63,7 @@ def test_energy_conservation_elastic_box():
     # the driver (not a bare rollout): the neighbour list grows as the gas mixes
     energy = jax.jit(energy)
     record = []
-    final = jaxdem.run(system, state, 10_000, segment=500, callback=lambda s: record.append(energy(s)))
+    final, _ = jaxdem.run(system, state, 10_000, segment=500, callback=lambda s, _: record.append(energy(s)))
     e, nc = (np.asarray(a) for a in zip(*record))
     e0 = float(energy(state)[0])
     rel = np.abs(np.asarray(e) - e0) / e0
@@ -95,7 +95,7 @@ def test_momentum_conservation_free_cluster():
 
     momenta = jax.jit(momenta)
     record = []
-    final = jaxdem.run(system, state, 2000, segment=100, callback=lambda s: record.append(momenta(s)))
+    final, _ = jaxdem.run(system, state, 2000, segment=100, callback=lambda s, _: record.append(momenta(s)))
     lin, ang, nc = (np.asarray(a) for a in zip(*record))
     lin0, ang0, _ = momenta(state)
     m = float(jnp.sum(state.particles.mass))

@@ -102,7 +102,7 @@ def test_nan_during_run_names_step_and_particle(mats):
 
     # the error bits are set by the step after the poisoned one (its error stage sees the NaN)
     with pytest.raises(SimulationError, match=rf"non-finite.*step {bad_step + 1}, particle {bad_particle}"):
-        jaxdem.run(system, state, 100, segment=50, step_fn=poisoned_step)
+        jaxdem.run(system, state, 100, segment=50, hooks=jaxdem.Hooks(poisoned_step))
 
 
 def test_blow_up_stops_the_run(mats):

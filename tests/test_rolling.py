@@ -54,8 +54,8 @@ def incline_run(dt, t_settle=0.1, t_measure=0.3):
     cos = 1 / np.sqrt(1 + TAN_THETA ** 2)
     system, state = build((G * TAN_THETA * cos, 0.0, -G * cos), dt=dt)
     n1, n2 = int(round(t_settle / dt)), int(round(t_measure / dt))
-    s1 = jaxdem.run(system, state, n1, segment=n1)
-    s2 = jaxdem.run(system, s1, n2, segment=n1)
+    s1, _ = jaxdem.run(system, state, n1, segment=n1)
+    s2, _ = jaxdem.run(system, s1, n2, segment=n1)
     dx = np.asarray(s2.particles.pos[:, 0] - s1.particles.pos[:, 0])
     return dx, np.asarray(s1.particles.vel[:, 0]), s2
 
@@ -89,7 +89,7 @@ def test_level_rolling_deceleration():
     vel = [[v0, 0, 0], [v0, 0, 0]]
     angvel = [[0, v0 / R, 0], [0, v0 / R, 0]]  # rolling in +x: w_y = v/R
     system, state = build((0.0, 0.0, -G), vel=vel, angvel=angvel)
-    s1 = jaxdem.run(system, state, 1000, segment=1000)
-    s2 = jaxdem.run(system, s1, 3000, segment=1000)
+    s1, _ = jaxdem.run(system, state, 1000, segment=1000)
+    s2, _ = jaxdem.run(system, s1, 3000, segment=1000)
     a = (np.asarray(s2.particles.vel[:, 0]) - np.asarray(s1.particles.vel[:, 0])) / (3000 * DT)
     np.testing.assert_allclose(-a, 5 / 7 * G * np.array([MU_STICK, MU_ROLL]), rtol=1e-2)
