@@ -212,22 +212,15 @@ def markdown(summary: dict) -> str:
                      f"{sf['G1']:.2f}, {sf['G2']:.2f}, {sf['desirability']:.3f} | "
                      f"{rf['G1']:.2f}, {rf['G2']:.2f}, {rf['desirability']:.3f} | {hard} | {r['iterates']} | "
                      f"{c.get('stop', 'n/a')} | {fre} | {c['wall_s']:.0f} |")
-    for k, r in summary["runs"].items():
-        fm = r.get("final_minus_reference") or {}
-        if all(fm.get(q) for q in ("G1", "G2", "D")):
-            lines.append("")
-            lines.append(f"{k}, full runs at its final design minus at the RSM optimum (plans {fm['G1']['plans']}): " +
-                         "; ".join(f"{q} {fm[q]['difference']:+.3f} +- {fm[q]['se']:.3f} "
-                                   f"({'resolved' if fm[q]['resolved'] else 'not resolved'} at 2 se)"
-                                   for q in ("G1", "G2", "D")) + ".")
-    for k, r in summary["runs"].items():
-        fm = r.get("final_minus_paper") or {}
-        if all(fm.get(q) for q in ("G1", "G2", "D")):
-            lines.append("")
-            lines.append(f"{k}, full runs at its final design minus at the paper's 117.53/5/10 (plans {fm['G1']['plans']}): " +
-                         "; ".join(f"{q} {fm[q]['difference']:+.3f} +- {fm[q]['se']:.3f} "
-                                   f"({'resolved' if fm[q]['resolved'] else 'not resolved'} at 2 se)"
-                                   for q in ("G1", "G2", "D")) + ".")
+    for key, where in (("final_minus_reference", "the RSM optimum"), ("final_minus_paper", "the paper's 117.53/5/10")):
+        for k, r in summary["runs"].items():
+            fm = r.get(key) or {}
+            if all(fm.get(q) for q in ("G1", "G2", "D")):
+                lines.append("")
+                lines.append(f"{k}, full runs at its final design minus at {where} (plans {fm['G1']['plans']}): " +
+                             "; ".join(f"{q} {fm[q]['difference']:+.3f} +- {fm[q]['se']:.3f} "
+                                       f"({'resolved' if fm[q]['resolved'] else 'not resolved'} at 2 se)"
+                                       for q in ("G1", "G2", "D")) + ".")
     h = summary.get("hard_at_reference")
     if h is not None:
         lines += ["", f"Full runs at the RSM optimum: G1 {h['G1_mean']:.2f} %, G2 {h['G2_mean']:.2f} %, "

@@ -20,6 +20,13 @@ from pathlib import Path
 import jax
 
 
+def _project_relative(args):
+    """The command line with paths inside the working directory written relative to it (the
+    record names the project's files, not this machine's)."""
+    cwd = str(Path.cwd().resolve()) + "/"
+    return [a[len(cwd):] if a.startswith(cwd) else a for a in args]
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--design", default="110,3,5", help="A,B,C (r/min, mm, deg)")
@@ -44,7 +51,8 @@ def main(argv=None) -> int:
     res = W.rewarm_drift(win, x, jax.random.PRNGKey(args.seed), args.moves)
     res.update({"seed": args.seed, "plans": win.plans, "horizon": int(win.config.horizon),
                 "scales": [float(v) for v in win.scales], "wall_s": {"build": build_s, "total": time.perf_counter() - t0},
-                "source": "python -m experiments.window_drift " + " ".join(argv if argv is not None else sys.argv[1:])})
+                "source": "python -m experiments.window_drift " + " ".join(_project_relative(argv if argv is not None
+                                                                                        else sys.argv[1:]))})
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(strict_json(res), indent=1, allow_nan=False))
     sl = res["slope"]
