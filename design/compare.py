@@ -163,9 +163,16 @@ def verdict(summary: dict, rsm_runs: int | None = None) -> dict:
                                       ("better" if d["difference"] > 0 else "worse") if d["resolved"] else "not resolved")
         rows[k] = row
     scored = {k: v for k, v in rows.items() if v["full_run_D"] is not None}
-    best = max(scored, key=lambda k: scored[k]["full_run_D"]) if scored else None
+    ranked = sorted(scored, key=lambda k: -scored[k]["full_run_D"])
+    best = ranked[0] if ranked else None
+    # whether the best final is apart from the runner-up at all: one design or two, within the plans' scatter
+    runner = ranked[1] if len(ranked) > 1 else None
+    gap = (None if runner is None else
+           difference(summary["runs"][best]["hard_at_final"], summary["runs"][runner]["hard_at_final"],
+                      "desirability_per_plan"))
     costs = [v["cost"] for v in rows.values() if v["cost"] is not None]
-    return {"runs": rows, "best": best, "cost_total": float(sum(costs)) if costs else None,
+    return {"runs": rows, "best": best, "runner_up": runner, "best_minus_runner_up": gap,
+            "cost_total": float(sum(costs)) if costs else None,
             "cost_max": float(max(costs)) if costs else None, "rsm_runs": rsm_runs}
 
 
@@ -183,6 +190,11 @@ def verdict_lines(v: dict, summary: dict) -> list[str]:
     if v["best"] is not None:
         out.append(f"Best final by full-run D: {v['best']} ({v['runs'][v['best']]['full_run_D']:.3f}"
                    + ("" if ref is None else f", the RSM optimum's {ref['desirability']:.3f}") + ").")
+    g = v.get("best_minus_runner_up")
+    if v.get("runner_up") is not None:
+        out.append(f"Best minus the runner-up ({v['runner_up']}) in full-run D: " + (
+            "not compared (fewer than 3 plans)" if g is None else
+            f"{g['difference']:+.3f} +- {g['se']:.3f} ({'resolved' if g['resolved'] else 'not resolved'} at 2 se)") + ".")
     if v["cost_max"] is not None and v["rsm_runs"]:
         out.append(f"Cost: each optimiser run {v['cost_max']:.2f} full-run equivalents at most "
                    f"({v['cost_total']:.2f} for all {len(v['runs'])}), against {v['rsm_runs']} full runs for the RSM "

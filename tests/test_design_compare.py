@@ -93,6 +93,10 @@ def test_verdict_on_constructed_full_runs():
     assert v["runs"]["b"]["against_reference"] == "not resolved"
     assert v["runs"]["c"]["against_reference"].startswith("not compared")
     assert v["best"] in ("a", "c") and v["runs"]["a"]["full_run_D"] > v["runs"]["b"]["full_run_D"]
+    # a and c have the same D (c on 2 plans): the runner-up is the other, and they are not compared
+    assert v["runner_up"] in ("a", "c") and v["runner_up"] != v["best"] and v["best_minus_runner_up"] is None
+    two = C.verdict(C.compare_runs({"a": run(100.0), "b": run(120.0)}, s, hard_at=lambda d: at.get(float(d["A"]))))
+    assert two["best"] == "a" and two["runner_up"] == "b" and two["best_minus_runner_up"]["resolved"]
     assert v["cost_total"] == pytest.approx(3.75) and v["cost_max"] == pytest.approx(1.25)
     text = "\n".join(C.verdict_lines(v, summary))
     assert "26 full runs" in text and "a: full-run D" in text
