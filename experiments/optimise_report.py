@@ -54,7 +54,8 @@ def main(argv=None) -> int:
     ap.add_argument("--runs", default=DEFAULT_RUNS)
     ap.add_argument("--reference", default=None)
     ap.add_argument("--drift", default=None, help=f"re-warming drift JSON (default {DEFAULT_DRIFT} where it exists, for the default --runs)")
-    ap.add_argument("--full-runs", default=None, help="report_data.json section of the full runs (default: the reference's)")
+    ap.add_argument("--full-runs", default=None, choices=("rsm", "drain_model", "scratch_measures"),
+                    help="report_data.json section of the full runs (default: the reference's)")
     args = ap.parse_args(argv)
     from design import compare
     d = Path(args.runs)

@@ -40,7 +40,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--dir", default=DEFAULT_DIR)
     ap.add_argument("--runs", default=DEFAULT_RUNS, help="full-run records (late sieving rates)")
-    ap.add_argument("--full-runs", default=None,
+    ap.add_argument("--full-runs", default=None, choices=("rsm", "drain_model", "scratch_measures"),
                     help="report_data.json section whose full runs the signs are checked on (default: the reference's)")
     args = ap.parse_args(argv)
     import numpy as np
@@ -80,8 +80,7 @@ def main(argv=None) -> int:
     from jaxdem.device.window import REPORT_DATA_PATH
     # the G2 of the full runs is scored as the surface the signs are checked on is (measure, scale)
     data = json.loads(REPORT_DATA_PATH.read_text())
-    surf = device_report.reference_rsm(data) if args.full_runs is None else (
-        data["rsm"] if args.full_runs == "rsm" else data[args.full_runs]["rsm"])
+    surf = device_report.reference_rsm(data, args.full_runs)
     measure = measure_named(surf.get("measure", "load_sum"))
     sv = sieving_rate_check(recs, [] if model is None else device_report._at_model(runs_all, model),
                             scale=surf["scale"], measure=measure)

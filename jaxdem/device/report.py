@@ -1514,10 +1514,10 @@ def reference_key(data) -> str:
     return "rsm"
 
 
-def reference_rsm(data) -> dict | None:
-    """The reference RSM section (``reference_key``): its ``table`` and ``checks`` are the full runs
-    of the adopted model."""
-    key = reference_key(data)
+def reference_rsm(data, key: str | None = None) -> dict | None:
+    """The RSM section of ``key`` ("rsm", "drain_model" or "scratch_measures"; None: the reference,
+    ``reference_key``): its ``table`` and ``checks`` are the full runs of that model."""
+    key = reference_key(data) if key is None else key
     return data.get("rsm") if key == "rsm" else data[key]["rsm"]
 
 

@@ -980,7 +980,7 @@ def hard_outcomes(design, path: str | Path | None = None, atol: float = 1e-6, su
     if surface not in (None, "rsm") and not (data.get(surface) or {}).get("rsm"):
         raise ConfigError(f"surface: {p} has no {surface} surface")
     try:
-        rsm = reference_rsm(data) if surface is None else data["rsm"] if surface == "rsm" else data[surface]["rsm"]
+        rsm = reference_rsm(data, surface)
         table = rsm["table"] + [r for r in rsm.get("checks", []) if r.get("G1") is not None
                                 and r.get("G2") is not None]
     except (OSError, ValueError, KeyError, TypeError) as exc:
