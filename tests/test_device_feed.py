@@ -124,6 +124,18 @@ def test_closed_slice_has_a_whole_screen_and_feeds_inside_the_drum():
         dataclasses.replace(CLOSED, feed_candidates=0).validate()
 
 
+def test_closed_drum3_is_the_closed_slice_three_times_long_with_an_end_wall_and_an_outlet():
+    d3 = sep_mod.VALIDATION_CLOSED
+    assert not d3.dims.inlet_opening and not d3.dims.periodic
+    assert d3.dims.length == pytest.approx(3 * CLOSED.dims.length, rel=1e-15)
+    # the same load per metre of drum, the same protocol and feed as the production slice
+    assert d3.feed_mass / d3.dims.length == pytest.approx(CLOSED.feed_mass / CLOSED.dims.length, rel=1e-14)
+    for f in ("feed_speed", "free_cells", "feed_radius", "machine_time", "g1_basis", "seed_fraction"):
+        assert getattr(d3, f) == getattr(CLOSED, f), f
+    assert sep_mod.perforated_area(d3.dims) == pytest.approx(3 * sep_mod.perforated_area(CLOSED.dims), rel=1e-12)
+    d3.validate()
+
+
 def test_closed_slice_bodies_start_clear_of_the_blades():
     dims = CLOSED.dims
     region, about = sep_mod.feed_region(dims, CLOSED.feed_radius)

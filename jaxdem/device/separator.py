@@ -233,7 +233,15 @@ SLICE_CLOSED = dataclasses.replace(SLICE, name="slice-closed", feed_speed=0.5, f
                                    dims=dataclasses.replace(SLICE.dims, inlet_opening=False))
 #: The production model: the runs, campaigns and report default to it.
 PRODUCTION = SLICE_CLOSED
-CONFIGS = {"slice": SLICE, "slice-closed": SLICE_CLOSED, "full": FULL, "reduced": REDUCED, "drum3": VALIDATION, "slice-axial": SLICE_AXIAL}
+#: The production model's check: ``VALIDATION`` with the production slice's closed screen, inner
+#: feed and protocol (end wall at x = 0, open seed outlet at x = L, three slices long, the same
+#: load per metre). Its flesh through the screen per unit area and its bed's axial speed must
+#: agree with the closed slice's within their plan-to-plan scatter (``report.validation_section``).
+VALIDATION_CLOSED = dataclasses.replace(
+    SLICE_CLOSED, name="drum3-closed", feed_mass=SLICE_CLOSED.feed_mass * 3,
+    dims=dataclasses.replace(VALIDATION.dims, inlet_opening=False))
+CONFIGS = {"slice": SLICE, "slice-closed": SLICE_CLOSED, "full": FULL, "reduced": REDUCED, "drum3": VALIDATION,
+           "drum3-closed": VALIDATION_CLOSED, "slice-axial": SLICE_AXIAL}
 
 
 # ---------------------------------------------------------------- pytrees
