@@ -376,3 +376,43 @@ def test_scratch_measures_calibrate_each_scale_choose_on_the_speed_pair_and_pred
     md = "\n".join(report.scratch_measure_lines(sm))
     assert "Chosen on the speed pair (nearest in points): screen abrasion (Archard)" in md and f"Runs: {len(runs)}." in md
     assert damage.measure_named(sm["chosen"]) is damage.ABRASION
+
+
+def _check_rec(config, plan, juice, speeds, area):
+    """A run whose flesh through the screen ends at ``juice`` kg and whose axial speed series is ``speeds``
+    (at t = 0, 0.25, 0.5, 0.75, 1 s)."""
+    r = _rec(110, 3, 5, plan, 5e3, 5.0)
+    r["config"], r["screen_area_m2"] = config, area
+    r["design"] = dict(r["design"], pulp_cohesion=0.0, pulp_drain_m=0.01068, pulp_drain_exponent=1.0)
+    r["series"] = {"time": [0.0, 0.25, 0.5, 0.75, 1.0], "juice_flesh_kg": [0.0, 0.1, 0.2, 0.3, juice],
+                   "axial_speed": speeds}
+    return r
+
+
+def test_closed_drum3_check_compares_per_area_and_axial_speed_with_the_same_model_slice():
+    # slice: 0.1 m^2, juice 0.40 / 0.42 / 0.44 kg -> 4.0 / 4.2 / 4.4 kg/m^2; speeds over [0.5, 1] s: means 1e-3 .. 3e-3
+    slices = [_check_rec("slice-closed", p, 0.40 + 0.02 * p, [9.0, 9.0, 1e-3 * (p + 1), 1e-3 * (p + 1), 1e-3 * (p + 1)], 0.1)
+              for p in range(3)]
+    other = _check_rec("slice-closed", 0, 9.0, [0.0] * 5, 0.1)
+    other["design"]["pulp_drain_exponent"] = 0.0                    # another model: left out
+    # drum: 0.3 m^2; 1.26 kg -> 4.2 kg/m^2 each plan (mean equal to the slice's): agree
+    same = [_check_rec("drum3-closed", p, 1.23 + 0.03 * p, [0.0, 0.0, 2e-3, 2e-3, 2e-3 + 1e-4 * p], 0.3) for p in range(3)]
+    rows = report.validation_section(same, slices + [other])
+    assert len(rows) == 1 and rows[0]["slice_plans"] == [0, 1, 2] and rows[0]["plans"] == [0, 1, 2]
+    j = rows[0]["juice_per_area_kg_m2"]
+    assert j["slice"][0] == pytest.approx(4.2, rel=1e-12) and j["slice"][1] == pytest.approx(0.2, rel=1e-12)
+    assert j["drum"][0] == pytest.approx(4.2, rel=1e-12) and j["drum"][1] == pytest.approx(0.1, rel=1e-12)
+    assert j["difference"]["difference"] == pytest.approx(0.0, abs=1e-12) and j["agree"] is True
+    se = math.sqrt(0.2 ** 2 / 3 + 0.1 ** 2 / 3)
+    assert j["difference"]["se"] == pytest.approx(se, rel=1e-12)
+    assert rows[0]["axial_speed_m_s"]["slice"][0] == pytest.approx(2e-3, rel=1e-12)
+    # a drum that passes 1.5x the flesh per area: 6.3 +- 0.1 against 4.2 +- 0.2, far beyond 2 se
+    more = [_check_rec("drum3-closed", p, 1.5 * (1.23 + 0.03 * p), [0.0, 0.0, 2e-3, 2e-3, 2e-3], 0.3) for p in range(3)]
+    j = report.validation_section(more, slices)[0]["juice_per_area_kg_m2"]
+    assert j["agree"] is False and j["difference"]["difference"] == pytest.approx(2.1, rel=1e-12)
+    # two drum plans: unresolved, not "agree"
+    row = report.validation_section(same[:2], slices)[0]
+    assert row["juice_per_area_kg_m2"]["agree"] is None
+    text = "\n".join(report.validation_lines(report.validation_section(more, slices)))
+    assert "differ beyond 2 se" in text and "drum3-closed / slice-closed" in text
+    json.dumps(report.validation_section(same, []), allow_nan=False)

@@ -706,10 +706,10 @@ def rsm_lines(rs: dict | None, reference: bool = True, note: str | None = None,
 
 
 def markdown(records, figures: dict | None = None, speed_bed: dict | None = None, budget: dict | None = None,
-             drain_model: dict | None = None, scratch: dict | None = None) -> str:
+             drain_model: dict | None = None, scratch: dict | None = None, validation: list | None = None) -> str:
     """The report text; every number comes from ``records``, ``speed_bed`` (``speed_bed_section``),
-    ``budget`` (``budget_section``), ``drain_model`` (``drain_model_section``) or the packaged
-    paper tables."""
+    ``budget`` (``budget_section``), ``drain_model`` (``drain_model_section``), ``validation``
+    (``validation_section``) or the packaged paper tables."""
     sec = sections(records)
     pc = sec["paper"]
     m8, sd8, n8 = _stats(pc["table8_G1"])
@@ -814,7 +814,9 @@ def markdown(records, figures: dict | None = None, speed_bed: dict | None = None
                          f"{h[0]['strength_Pa']:.3g} Pa): " + ("within twice the scatter: the hole pattern's orientation "
                          "is not what holds the flesh back." if abs(d) <= 2 * sd else "beyond twice the scatter."))
     if sec.get("validation"):
-        lines += ["", "## The slice against a non-periodic drum three slices long (drum3)", "",
+        lines += ["", "## The open-inlet drum3 against the closed slice (no pulp)", "",
+                  "drum3 has the open inlet and chute of `slice` over its length, the closed slice has neither: the "
+                  "inlets differ, so this is not the like-for-like check; that is drum3-closed (next section).", "",
                   "| time (s) | sigma_c (Pa) | drum3 flesh through the screen (kg/m^2) | slice (mean, sd) | "
                   "drum3 axial speed (m/s) | slice (mean, sd) | slice plans |", "|---|---|---|---|---|---|---|"]
         for v in sec["validation"]:
@@ -825,6 +827,7 @@ def markdown(records, figures: dict | None = None, speed_bed: dict | None = None
         lines.append("")
         lines.append("One drum3 run: the agreement can only be judged against the slice's plan-to-plan scatter, "
                      "not the drum's own (one plan).")
+    lines += validation_lines(validation or [])
     if figures:
         lines += [""] + [f"![{k}]({v})" for k, v in figures.items()]
     return "\n".join(lines) + "\n"
@@ -1500,6 +1503,91 @@ def _calibration_figure(records, sec, out_dir) -> str:
     return "calibration.png"
 
 
+#: Each non-periodic check and the periodic slice it checks (``separator.VALIDATION``, ``VALIDATION_CLOSED``).
+VALIDATES = {"drum3": "slice", "drum3-closed": "slice-closed"}
+
+
+def _run_model(r) -> tuple:
+    """(strength, pulp cohesion, drain depth, drain exponent) of a run: what a check must share with its slice."""
+    d = r["design"]
+    return (_strength(r), d.get("pulp_cohesion"), d.get("pulp_drain_m"), d.get("pulp_drain_exponent"))
+
+
+def validation_section(drums, slices) -> list[dict]:
+    """Issue 10's check of the periodic slice against a non-periodic drum three slices long. For
+    each group of check runs (``VALIDATES``' configs) at one design, model (``_run_model``) and
+    machine time t: flesh through the screen per unit perforated area at t and the bed's mean axial
+    speed over [t/2, t] (``_at``) of the drum's runs and of the checked slice's runs at the same
+    design, model and time; their means, sds (ddof 1) and plans, and drum minus slice with the
+    Welch se (``design.compare.difference``: None below 3 plans a side). ``agree`` is True when
+    the difference lies within 2 se (the slice is not told apart from the drum by its plans'
+    scatter), False beyond, None when unresolved for want of plans."""
+    from design.compare import difference
+    groups: dict = {}
+    for r in drums:
+        if r.get("config") in VALIDATES:
+            groups.setdefault((r["config"], design_of(r), _run_model(r), r["design"]["time_s"]), []).append(r)
+    rows = []
+    for (cfg, des, model, t_end), rs in sorted(groups.items(), key=lambda kv: str(kv[0])):
+        peers = [q for q in slices if q.get("config") == VALIDATES[cfg] and design_of(q) == des
+                 and _run_model(q) == model and q["design"].get("time_s") == t_end]
+        d_at, s_at = [_at(r, t_end) for r in rs], [_at(q, t_end) for q in peers]
+        row = {"config": cfg, "slice_config": VALIDATES[cfg], "design": list(des), "time_s": t_end,
+               "model": {"strength_Pa": model[0], "pulp_cohesion": model[1], "pulp_drain_m": model[2],
+                         "pulp_drain_exponent": model[3]},
+               "plans": sorted(r["design"]["plan"] for r in rs), "slice_plans": sorted(q["design"]["plan"] for q in peers)}
+        for key, i in (("juice_per_area_kg_m2", 0), ("axial_speed_m_s", 1)):
+            dv = [a[i] for a in d_at if a[i] is not None]
+            sv = [a[i] for a in s_at if a[i] is not None]
+            diff = difference({"v": dv}, {"v": sv}, "v")
+            row[key] = {"drum": _stats(dv), "slice": _stats(sv), "difference": diff,
+                        "agree": None if diff is None else not diff["resolved"]}
+        rows.append(row)
+    return rows
+
+
+def validation_lines(rows: list[dict]) -> list[str]:
+    """The report's table of ``validation_section``."""
+    if not rows:
+        return []
+    lines = ["", "## The production slice against a non-periodic drum three slices long (drum3-closed)", "",
+             "Each row: the check drum's runs against the periodic slice's at the same design, model and machine "
+             "time; flesh through the screen per unit perforated area at the end time and the bed's mean axial "
+             "speed over its second half, mean (sd, plans); drum minus slice with the Welch se. 'agree': within "
+             "2 se, so the slice is not told apart from the drum by its plans' scatter; the se is the size of a "
+             "difference this check could have seen.", "",
+             "| check / slice | design A/B/C | t (s) | flesh through the screen (kg/m^2): drum | slice | drum - slice (se) "
+             "| verdict | axial speed (m/s): drum | slice | drum - slice (se) | verdict |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+
+    def cell(q, nd):
+        m, sd, n = q
+        return f"{_fmt(m, nd)} ({_fmt(sd, nd)}, {n})"
+
+    def verdict(x, nd):
+        d = x["difference"]
+        if d is None:
+            return "n/a | unresolved (< 3 plans a side)"
+        return (f"{_fmt(d['difference'], nd)} ({_fmt(d['se'], nd)}) | "
+                + ("agree" if x["agree"] else "differ beyond 2 se"))
+
+    for r in rows:
+        j, v = r["juice_per_area_kg_m2"], r["axial_speed_m_s"]
+        lines.append(f"| {r['config']} / {r['slice_config']} | {'/'.join(f'{x:g}' for x in r['design'])} | "
+                     f"{r['time_s']:g} | {cell(j['drum'], 4)} | {cell(j['slice'], 4)} | {verdict(j, 4)} | "
+                     f"{cell(v['drum'], 5)} | {cell(v['slice'], 5)} | {verdict(v, 5)} |")
+    return lines
+
+
+def validation_at(out_dir) -> list[dict]:
+    """``validation_section`` of the check drums under ``out_dir``/checks/drum3 against the slices
+    under ``out_dir``/checks/scratch (the adopted model's full runs); [] without check runs."""
+    d3, sc = Path(out_dir) / "checks" / "drum3", Path(out_dir) / "checks" / "scratch"
+    if not d3.is_dir():
+        return []
+    return validation_section(load(d3), load(sc) if sc.is_dir() else [])
+
+
 def reference_key(data) -> str:
     """The section of ``report_data.json`` (or of the in-memory ``sections``) whose RSM surface is
     the optimiser's reference, ``rsm_optimum.json``: "scratch_measures" when a scratch measure
@@ -1542,7 +1630,9 @@ def write(run_dir, out_dir) -> Path:
     f = scratch_measure_figure(scratch, out_dir)
     if f:
         figs["Scratch measures: the speed effect on G2 and Table 8's edge settings"] = f
-    path.write_text(markdown(records, figs, speed_bed, budget, drain_model, scratch))
+    validation = validation_at(out_dir)
+    path.write_text(markdown(records, figs, speed_bed, budget, drain_model, scratch, validation))
+    sec["validation_closed"] = strict_json(validation)
     sec["scratch_measures"] = strict_json(scratch) if scratch else None
     sec["speed_bed"] = speed_bed
     sec["budget"] = budget
