@@ -45,7 +45,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     import numpy as np
     from functools import partial
-    from jaxdem.device.window import (hard_outcomes, replicate_reliability, sieving_rate_check, sign_agreement, tracking,
+    from jaxdem.device.window import (SIGN_OUTCOMES, hard_outcomes, replicate_reliability, sieving_rate_check, sign_agreement, tracking,
                                       window_length_check)
     d = Path(args.dir)
     recs = [json.loads(p.read_text()) for p in sorted(d.glob("production_A*.json"))]
@@ -198,12 +198,15 @@ def main(argv=None) -> int:
                   "| factor | runs (+, -) | outcome | AD (se) | full-run FD (se; paired se) | verdict |",
                   "|---|---|---|---|---|---|"]
             for f, fac in sa["factors"].items():
-                for q in ("G1", "G2"):
+                for q in (q for q in SIGN_OUTCOMES if q in fac):
                     e = fac[q]
                     runs = "none" if fac["runs"] is None else f"{fac['runs'][0]}, {fac['runs'][1]}"
                     L.append(f"| {f} | {runs} | {q} | {_g(e['ad'])} ({_g(e['ad_se'])}) | {_g(e['fd'])} "
                              f"({_g(e['fd_se'])}; {_g(e['fd_se_paired'])}) | {e['verdict']} |")
             verdicts = [fac[q]["verdict"] for fac in sa["factors"].values() for q in ("G1", "G2")]
+            L += ["", "G2_expected: the scratch rule's expected G2 given each run's loads (the hard count's mean "
+                  "without the Bernoulli draw's noise), the like-for-like quantity for the surrogate's G2; it is "
+                  "listed where the runs record it and the verdict count below is over the hard outcomes."]
             L += ["", "Verdicts: " + ", ".join(f"{v} {verdicts.count(v)}" for v in sorted(set(verdicts))) + "."]
         if centre.get("cost"):
             c = centre["cost"]

@@ -207,6 +207,11 @@ def test_hard_outcomes_and_scales_files(tmp_path, monkeypatch):
     assert sorted(c["G1"]) == centre
     assert c["G1_mean"] == pytest.approx(np.mean(c["G1"]), rel=1e-15) and c["G1_sd"] > 0
     assert W.hard_outcomes((150, 3, 10))["G2_sd"] is None
+    # the expected G2 of the same runs: the hard count's mean given the loads, so the two agree on
+    # average within the draw's noise (binomial sd about 1.7 points per run at 4 % of ~130 seeds)
+    rows = [r for r in rs["table"] if r["design"] == [110.0, 3.0, 5.0]]
+    assert sorted(c["G2_expected"]) == sorted(r["G2_expected"] for r in rows)
+    assert abs(c["G2_expected_mean"] - c["G2_mean"]) < 2 * 1.7 / np.sqrt(3)
     # an earlier model's surface on request (the studies made with it), its own rows
     old = W.hard_outcomes((110, 3, 5), surface="rsm")
     assert sorted(old["G1"]) == sorted(r["G1"] for r in data["rsm"]["table"] if r["design"] == [110.0, 3.0, 5.0])
@@ -489,7 +494,10 @@ def test_sign_agreement_fd_scaling_se_and_verdicts():
         if tuple(d) not in runs:
             raise ConfigError(f"design: no full run at {d}")
         g1, g2 = runs[tuple(d)]
-        return {"plans": [0, 1, 2], "n": 3, "G1": g1, "G2": g2}
+        out = {"plans": [0, 1, 2], "n": 3, "G1": g1, "G2": g2}
+        if d[1] == 3.0 and d[2] == 5.0:                 # the A pair records the expected G2 as well
+            out["G2_expected"] = [v - 0.1 * (d[0] - 110.0) for v in (5.0, 5.0, 5.0)]
+        return out
 
     mean = np.array([[0, 0, 0], [0, 0, 0], [0.5, 1.0, 0.2], [-3.0, 0.1, 0.0]])    # rows k, hbar, G1, G2; cols A, B, C
     half = np.array([[0, 0, 0], [0, 0, 0], [0.1, 0.1, 0.1], [0.3, 1.0, 0.1]])
@@ -510,6 +518,10 @@ def test_sign_agreement_fd_scaling_se_and_verdicts():
     assert a["G1"]["verdict"] == "same sign"
     assert a["G2"]["fd"] == pytest.approx(0.1 * 2.0)
     assert a["G2"]["verdict"] == "unresolved (full runs)"             # AD -3 +- 0.15 resolved, FD not
+    # the expected G2 without the draw's noise: (4 - 6) / 20 * 40 = -4, se 0, against the AD of G2
+    assert a["G2_expected"]["fd"] == pytest.approx(-4.0) and a["G2_expected"]["ad"] == pytest.approx(-3.0)
+    assert a["G2_expected"]["verdict"] == "same sign"
+    assert "G2_expected" not in s["factors"]["B"]                    # not recorded there: not listed
     b = s["factors"]["B"]
     assert b["G1"]["fd"] == pytest.approx((13 / 6 - 2.0) * 2.0)
     assert b["G2"]["verdict"] == "unresolved (AD and full runs)"

@@ -315,7 +315,8 @@ def _at_model(records, model: dict):
 def rsm_section(records, model: dict | None, scale: float | None, measure=None) -> dict | None:
     """The paper's response-surface method on jaxdem's own runs: every run of the model at
     Table 8's 13 settings (each plan a run; the centre's plans are its replicates), a full
-    quadratic in coded A, B, C for G1 (product basis) and for G2 (rescored at F0 = ``scale``),
+    quadratic in coded A, B, C for G1 (product basis) and for G2 (rescored at F0 = ``scale``;
+    each run's ``G2_expected`` beside it, the rule's expected value without the draw's noise),
     both untransformed, fitted by ``design.rsm.fit_rsm``; the desirability optimum
     (``design.desirability.optimize``) with both responses minimised between the lowest and the
     highest value jaxdem's runs gave -- the paper's own rule (Eq. 5, Table 8's observed bounds)
@@ -338,8 +339,9 @@ def rsm_section(records, model: dict | None, scale: float | None, measure=None) 
                 if g2 is not None:
                     perf = r.get("performance") or {}
                     runs.append({"design": t["design"], "coded": t["coded"], "plan": r["design"]["plan"],
-                                 "G1": float(r["G1_product"]), "G2": g2, "wall_s": perf.get("wall_s"),
-                                 "steps": perf.get("steps")})
+                                 "G1": float(r["G1_product"]), "G2": g2,
+                                 "G2_expected": _g2_rescored(r, scale, measure, smooth=True),
+                                 "wall_s": perf.get("wall_s"), "steps": perf.get("steps")})
     settings = {r["design"] for r in runs}
     walls = [r["wall_s"] for r in runs]
     out = {"runs": len(runs), "settings_run": len(settings), "settings": len(points),
@@ -373,7 +375,7 @@ def rsm_section(records, model: dict | None, scale: float | None, measure=None) 
         d = design_of(r)
         q = prototype_measured(d)
         checks.append({"design": d, "plan": r["design"]["plan"], "G1": float(r["G1_product"]),
-                       "G2": _g2_rescored(r, scale, measure),
+                       "G2": _g2_rescored(r, scale, measure), "G2_expected": _g2_rescored(r, scale, measure, smooth=True),
                        "rsm_G1": float(preds["G1"](np.array([d]))[0]), "rsm_G2": float(preds["G2"](np.array([d]))[0]),
                        "prototype_G1": q["G1"], "prototype_G2": q["G2"]})
     fits = {}

@@ -968,7 +968,9 @@ def hard_outcomes(design, path: str | Path | None = None, atol: float = 1e-6, su
     those with both outcomes): per plan, mean and sd (ddof 1; None with one plan). ``surface``:
     another section's surface ("rsm": the fixed drain depth; "drain_model"; "scratch_measures"),
     for the studies made with an earlier model. ConfigError naming ``design`` when there is no run
-    there, naming ``surface`` when that section has no surface."""
+    there, naming ``surface`` when that section has no surface. ``G2_expected`` likewise (the
+    scratch rule's expected G2 given each run's loads, without the Bernoulli draw's noise) where
+    every run at ``design`` records it."""
     from .report import reference_rsm
     p = REPORT_DATA_PATH if path is None else Path(path)
     try:
@@ -990,7 +992,9 @@ def hard_outcomes(design, path: str | Path | None = None, atol: float = 1e-6, su
     if not rows:
         raise ConfigError(f"design: no full run at {want} in {p}")
     out = {"design": want, "plans": [int(r["plan"]) for r in rows], "n": len(rows)}
-    for q in ("G1", "G2"):
+    # G2_expected (the rule's expected G2, no draw noise) where every run there records it
+    qs = ("G1", "G2") + (("G2_expected",) if all(r.get("G2_expected") is not None for r in rows) else ())
+    for q in qs:
         v = np.array([float(r[q]) for r in rows])
         out[q] = v.tolist()
         out[f"{q}_mean"] = float(v.mean())
@@ -1260,6 +1264,12 @@ def sieving_rate_check(results, runs, scale: float | None = None, measure=damage
 SIGN_STEPS = (10.0, 0.5, 2.0)
 
 
+#: The full-run outcomes of ``sign_agreement``: the hard G1 and G2 and, where the runs record it,
+#: the scratch rule's expected G2 (the surrogate's G2 is an expected value too; the hard count adds
+#: the Bernoulli draw's noise, about sqrt(G2 (1 - G2) / seeds)).
+SIGN_OUTCOMES = ("G1", "G2", "G2_expected")
+
+
 def sign_agreement(records, hard_at=hard_outcomes, steps=SIGN_STEPS) -> dict:
     """Issue 12 section 3: the window gradient's sign against central finite differences of the
     hard G1, G2 over full 1 s runs at the records' design +- ``steps`` (one factor at a time).
@@ -1312,8 +1322,10 @@ def sign_agreement(records, hard_at=hard_outcomes, steps=SIGN_STEPS) -> dict:
         except ConfigError:
             hp = hm = None
         fac = {"plus": plus.tolist(), "minus": minus.tolist(), "runs": None if hp is None else [hp["n"], hm["n"]]}
-        for q in ("G1", "G2"):
-            j = names.index(q)
+        for q in SIGN_OUTCOMES:
+            j = names.index(q.split("_")[0])           # G2_expected is checked against the AD of G2
+            if q not in ("G1", "G2") and hp is not None and (q not in hp or q not in hm):
+                continue
             ad = float(ad_all[j, i])
             ad_se = _finite_or_none(ad_se_all[j, i])
             cell = {"ad": ad, "ad_se": ad_se, "fd": None, "fd_se": None, "fd_se_paired": None,
