@@ -107,12 +107,19 @@ def compare_run(run: Mapping, surface: RSMSurface, label: str = "") -> dict:
 
 def hard_desirability(hard: Mapping | None, surface: RSMSurface) -> dict | None:
     """``hard`` ({G1_mean, G2_mean, ...}, full runs at a design) with the D of its plan means on
-    the reference's goals added; None stays None."""
+    the reference's goals added, and each plan's D; where ``hard`` has ``G2_expected`` (the scratch
+    rule's expected G2, no draw noise) also each plan's D with it in place of the hard G2
+    (``desirability_per_plan_expected``); None stays None."""
     if hard is None:
         return None
     d = overall([desirability(np.atleast_1d(hard[f"{r}_mean"]), g) for r, g in surface.goals.items()])
     per = overall([desirability(np.asarray(hard[r], float), g) for r, g in surface.goals.items()])
-    return {**hard, "desirability": float(d[0]), "desirability_per_plan": [float(v) for v in per]}
+    out = {**hard, "desirability": float(d[0]), "desirability_per_plan": [float(v) for v in per]}
+    if hard.get("G2_expected") is not None:
+        pe = overall([desirability(np.asarray(hard["G2_expected" if r == "G2" else r], float), g)
+                      for r, g in surface.goals.items()])
+        out["desirability_per_plan_expected"] = [float(v) for v in pe]
+    return out
 
 
 def difference(a: Mapping, b: Mapping, q: str) -> dict | None:
@@ -170,8 +177,14 @@ def verdict(summary: dict, rsm_runs: int | None = None) -> dict:
     gap = (None if runner is None else
            difference(summary["runs"][best]["hard_at_final"], summary["runs"][runner]["hard_at_final"],
                       "desirability_per_plan"))
+    # the same with the expected G2 (no draw noise) where both record it
+    hb, hr = (None, None) if runner is None else (summary["runs"][best]["hard_at_final"],
+                                                  summary["runs"][runner]["hard_at_final"])
+    key = "desirability_per_plan_expected"
+    gap_e = difference(hb, hr, key) if hb is not None and key in hb and key in hr else None
     costs = [v["cost"] for v in rows.values() if v["cost"] is not None]
     return {"runs": rows, "best": best, "runner_up": runner, "best_minus_runner_up": gap,
+            "best_minus_runner_up_expected_G2": gap_e,
             "cost_total": float(sum(costs)) if costs else None,
             "cost_max": float(max(costs)) if costs else None, "rsm_runs": rsm_runs}
 
@@ -195,6 +208,11 @@ def verdict_lines(v: dict, summary: dict) -> list[str]:
         out.append(f"Best minus the runner-up ({v['runner_up']}) in full-run D: " + (
             "not compared (fewer than 3 plans)" if g is None else
             f"{g['difference']:+.3f} +- {g['se']:.3f} ({'resolved' if g['resolved'] else 'not resolved'} at 2 se)") + ".")
+        ge = v.get("best_minus_runner_up_expected_G2")
+        if ge is not None:
+            out.append(f"The same with the full runs' expected G2 in place of the hard count (no draw noise): "
+                       f"{ge['difference']:+.3f} +- {ge['se']:.3f} "
+                       f"({'resolved' if ge['resolved'] else 'not resolved'} at 2 se).")
     if v["cost_max"] is not None and v["rsm_runs"]:
         out.append(f"Cost: each optimiser run {v['cost_max']:.2f} full-run equivalents at most "
                    f"({v['cost_total']:.2f} for all {len(v['runs'])}), against {v['rsm_runs']} full runs for the RSM "

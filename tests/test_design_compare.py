@@ -98,5 +98,18 @@ def test_verdict_on_constructed_full_runs():
     two = C.verdict(C.compare_runs({"a": run(100.0), "b": run(120.0)}, s, hard_at=lambda d: at.get(float(d["A"]))))
     assert two["best"] == "a" and two["runner_up"] == "b" and two["best_minus_runner_up"]["resolved"]
     assert v["cost_total"] == pytest.approx(3.75) and v["cost_max"] == pytest.approx(1.25)
+    assert two["best_minus_runner_up_expected_G2"] is None               # no expected G2 recorded
+    # with an expected G2 per plan: the D per plan on it, and best minus runner-up on those
+    for a in (100.0, 120.0):
+        at[a] = dict(at[a], G2_expected=[l2, l2, l2])
+    s2 = C.compare_runs({"a": run(100.0), "b": run(120.0)}, s, hard_at=lambda d: at.get(float(d["A"])))
+    h = s2["runs"]["a"]["hard_at_final"]
+    np.testing.assert_allclose(h["desirability_per_plan_expected"], h["desirability_per_plan"], rtol=1e-15)
+    ge = C.verdict(s2)["best_minus_runner_up_expected_G2"]
+    assert ge["difference"] == pytest.approx(C.verdict(s2)["best_minus_runner_up"]["difference"], rel=1e-12)
+    at[100.0] = dict(at[100.0], G2_expected=[float(g2.high)] * 3)     # the worst G2: D 0 on every plan
+    s3 = C.compare_runs({"a": run(100.0), "b": run(120.0)}, s, hard_at=lambda d: at.get(float(d["A"])))
+    assert s3["runs"]["a"]["hard_at_final"]["desirability_per_plan_expected"] == [0.0, 0.0, 0.0]
+    assert "expected G2" in "\n".join(C.verdict_lines(C.verdict(s3), s3))
     text = "\n".join(C.verdict_lines(v, summary))
     assert "26 full runs" in text and "a: full-run D" in text
