@@ -386,6 +386,7 @@ def _check_rec(config, plan, juice, speeds, area):
     r["design"] = dict(r["design"], pulp_cohesion=0.0, pulp_drain_m=0.01068, pulp_drain_exponent=1.0)
     r["series"] = {"time": [0.0, 0.25, 0.5, 0.75, 1.0], "juice_flesh_kg": [0.0, 0.1, 0.2, 0.3, juice],
                    "axial_speed": speeds}
+    r["out_kg"] = {"seed": 0.0, "flesh": 0.0 if config.startswith("slice") else 0.03}
     return r
 
 
@@ -416,3 +417,16 @@ def test_closed_drum3_check_compares_per_area_and_axial_speed_with_the_same_mode
     text = "\n".join(report.validation_lines(report.validation_section(more, slices)))
     assert "differ beyond 2 se" in text and "drum3-closed / slice-closed" in text
     json.dumps(report.validation_section(same, []), allow_nan=False)
+    # the outlet's unsieved flesh per area (0.03 kg / 0.3 m^2), and the passage plus it
+    row = report.validation_section(same, slices)[0]
+    assert row["outlet_flesh_per_area_kg_m2"][0] == pytest.approx(0.1, rel=1e-12)
+    assert row["juice_and_outlet_per_area_kg_m2"]["drum"][0] == pytest.approx(4.3, rel=1e-12)
+    # profiles: the drum's middle bin against the mean over the slice's bins, matched by config, design and plan
+    def prof(r, late):
+        return {"config": r["config"], "design": r["design"], "late": [{"axial_speed_m_s": v} for v in late]}
+    profiles = {f"d{p}": prof(same[p], [0.0, 0.02 + 0.001 * p, 0.09]) for p in range(3)}
+    profiles.update({f"s{p}": prof(slices[p], [0.001 * p, 0.001 * p, 0.001 * p]) for p in range(3)})
+    m = report.validation_section(same, slices, profiles)[0]["axial_speed_middle_m_s"]
+    assert m["drum"][0] == pytest.approx(0.021, rel=1e-12) and m["slice"][0] == pytest.approx(0.001, rel=1e-12)
+    assert m["agree"] is False
+    assert "middle third" in "\n".join(report.validation_lines([report.validation_section(same, slices, profiles)[0]]))

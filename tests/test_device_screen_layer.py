@@ -3,6 +3,7 @@ them over a hole, the flesh in radial bands; constructed positions with known an
 import math
 
 import numpy as np
+import pytest
 
 from jaxdem.device import io as dio
 from jaxdem.device.separator import SLICE_CLOSED
@@ -68,3 +69,30 @@ def test_bed_distribution_of_constructed_spheres():
     assert abs(s["depth_p50_mm"] - 30.0) < 1e-9
     empty = dio.bed_distribution(dict(snap, kind=np.ones(5, int)), DIMS)["seed"]
     assert empty["count"] == 0 and empty["depth_p50_mm"] is None and empty["tangential_speed_p50_m_s"] is None
+
+
+def test_axial_profile_of_constructed_spheres():
+    """Per axial third: counts by kind, mass from density and radius, the mass-weighted mean v_x;
+    a periodic slice takes x modulo its length; a sphere past a drum's outlet is left out."""
+    from jaxdem.device.io import axial_profile
+    L = 0.09
+    pos = np.array([[0.01, 0, -0.1], [0.02, 0, -0.1], [0.04, 0, -0.1], [0.08, 0, -0.1], [0.095, 0, -0.1]])
+    vel = np.array([[0.1, 0, 0], [0.3, 0, 0], [0.05, 0, 0], [-0.2, 0, 0], [1.0, 0, 0]])
+    radius = np.array([1e-3, 2e-3, 1e-3, 1e-3, 1e-3])
+    material = np.array([0, 1, 1, 0, 0])
+    snap = {"time": 0.5, "pos": pos, "velocity": vel, "radius": radius, "material": material,
+            "kind": np.where(material == 0, 0, 1)}
+    density = np.array([1000.0, 500.0])
+    prof = axial_profile(snap, L, density)
+    b0, b1, b2 = prof["bins"]
+    assert (b0["seed"], b0["flesh"], b1["flesh"], b2["seed"]) == (1, 1, 1, 1)
+    m0, m1 = 1000.0 * 4 / 3 * np.pi * 1e-9, 500.0 * 4 / 3 * np.pi * 8e-9     # the second is 4x the first
+    assert b0["mass_kg"] == pytest.approx(m0 + m1, rel=1e-12)
+    assert b0["axial_speed_m_s"] == pytest.approx((0.1 * m0 + 0.3 * m1) / (m0 + m1), rel=1e-12)
+    assert b2["axial_speed_m_s"] == pytest.approx(-0.2, rel=1e-12)              # the one at 0.095 m is out
+    assert axial_profile(snap, L, density, bins=1)["bins"][0]["seed"] == 2
+    per = axial_profile(snap, L, density, periodic=True)                      # 0.095 -> 0.005: bin 0
+    assert per["bins"][0]["seed"] == 2 and per["bins"][0]["axial_speed_m_s"] > b0["axial_speed_m_s"]
+    empty = axial_profile({**snap, "pos": pos[:0], "velocity": vel[:0], "radius": radius[:0],
+                           "material": material[:0], "kind": material[:0]}, L, density)
+    assert empty["bins"][1]["axial_speed_m_s"] is None and empty["time_s"] == 0.5

@@ -81,6 +81,30 @@ def bed_distribution(snap: dict, dims) -> dict:
     return out
 
 
+def axial_profile(snap: dict, length: float, density, bins: int = 3, periodic: bool = False) -> dict:
+    """The bed along the drum axis (x) in one snapshot (``snapshot``), in ``bins`` equal bins of
+    [0, ``length``] (a periodic slice's unwrapped x taken modulo ``length``): per bin the sphere
+    count of each kind, the mass (kg; m = density[material] 4/3 pi r^3, ``density`` (n_materials,)
+    kg/m^3) and the mass-weighted mean axial velocity (m/s; None in an empty bin), the
+    quantity ``separator``'s ``axial_speed`` series averages over the whole drum. Spheres outside
+    [0, length) of a non-periodic drum (past its outlet) are left out. Shapes: pos, velocity (n, 3),
+    radius, material, kind (n,)."""
+    pos, vel = np.asarray(snap["pos"], float), np.asarray(snap["velocity"], float)
+    kind, mat = np.asarray(snap["kind"]), np.asarray(snap["material"])
+    m = np.asarray(density, float)[mat] * (4.0 / 3.0) * math.pi * np.asarray(snap["radius"], float) ** 3
+    x = np.mod(pos[:, 0], length) if periodic else pos[:, 0]
+    edges = np.linspace(0.0, length, bins + 1)
+    rows = []
+    for i in range(bins):
+        inb = (x >= edges[i]) & (x < edges[i + 1])
+        w = m[inb]
+        rows.append({"x_lo_m": float(edges[i]), "x_hi_m": float(edges[i + 1]),
+                     "seed": int((inb & (kind == 0)).sum()), "flesh": int((inb & (kind == 1)).sum()),
+                     "mass_kg": float(w.sum()),
+                     "axial_speed_m_s": float(np.sum(w * vel[inb, 0]) / w.sum()) if w.sum() > 0 else None})
+    return {"time_s": float(snap["time"]), "bins": rows}
+
+
 def read_meta(path) -> dict:
     """The ``design``, ``config`` and ``outcomes`` a run file (``write_run``) was written with."""
     with h5py.File(path, "r") as f:

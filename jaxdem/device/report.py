@@ -1515,7 +1515,22 @@ def _run_model(r) -> tuple:
     return (_strength(r), d.get("pulp_cohesion"), d.get("pulp_drain_m"), d.get("pulp_drain_exponent"))
 
 
-def validation_section(drums, slices) -> list[dict]:
+def _profile_key(config: str, design: dict) -> tuple:
+    return (config, design["speed_rpm"], design["gap_mm"], design["angle_deg"], design["plan"],
+            design.get("flesh_strength_Pa"), design.get("pulp_cohesion"), design.get("pulp_drain_exponent"))
+
+
+def _late_speed(prof: dict, middle: bool):
+    """A profile record's (``experiments.axial_profile``) late axial speed: its middle bin's, or
+    (``middle`` False, a periodic slice whose bins are alike) the mean over its bins."""
+    v = [b["axial_speed_m_s"] for b in prof["late"]]
+    if middle:
+        return v[len(v) // 2]
+    v = [x for x in v if x is not None]
+    return float(np.mean(v)) if v else None
+
+
+def validation_section(drums, slices, profiles: dict | None = None) -> list[dict]:
     """Issue 10's check of the periodic slice against a non-periodic drum three slices long. For
     each group of check runs (``VALIDATES``' configs) at one design, model (``_run_model``) and
     machine time t: flesh through the screen per unit perforated area at t and the bed's mean axial
@@ -1523,8 +1538,15 @@ def validation_section(drums, slices) -> list[dict]:
     design, model and time; their means, sds (ddof 1) and plans, and drum minus slice with the
     Welch se (``design.compare.difference``: None below 3 plans a side). ``agree`` is True when
     the difference lies within 2 se (the slice is not told apart from the drum by its plans'
-    scatter), False beyond, None when unresolved for want of plans."""
+    scatter), False beyond, None when unresolved for want of plans. Also the drum's flesh that left
+    by its outlet unsieved, per unit area (``outlet_flesh_per_area_kg_m2``; the slice's path to the
+    outlet, 850 mm, is not crossed in 1 s) and the same comparison for the flesh through the screen
+    plus that (``juice_and_outlet_per_area_kg_m2``). With ``profiles`` (the records of
+    ``experiments.axial_profile`` by run name): the axial speed of the drum's middle bin, away from
+    its end wall and its outlet, against the slice's (``axial_speed_middle_m_s``)."""
     from design.compare import difference
+    from .separator import CONFIGS, perforated_area
+    prof = {_profile_key(p["config"], p["design"]): p for p in (profiles or {}).values()}
     groups: dict = {}
     for r in drums:
         if r.get("config") in VALIDATES:
@@ -1538,12 +1560,24 @@ def validation_section(drums, slices) -> list[dict]:
                "model": {"strength_Pa": model[0], "pulp_cohesion": model[1], "pulp_drain_m": model[2],
                          "pulp_drain_exponent": model[3]},
                "plans": sorted(r["design"]["plan"] for r in rs), "slice_plans": sorted(q["design"]["plan"] for q in peers)}
-        for key, i in (("juice_per_area_kg_m2", 0), ("axial_speed_m_s", 1)):
-            dv = [a[i] for a in d_at if a[i] is not None]
-            sv = [a[i] for a in s_at if a[i] is not None]
+        area = lambda r: r.get("screen_area_m2") or perforated_area(CONFIGS[r["config"]].dims)
+        out_pa = [r["out_kg"]["flesh"] / area(r) for r in rs]
+        pairs = {"juice_per_area_kg_m2": ([a[0] for a in d_at], [a[0] for a in s_at]),
+                 "axial_speed_m_s": ([a[1] for a in d_at], [a[1] for a in s_at]),
+                 "juice_and_outlet_per_area_kg_m2": ([a[0] + o for a, o in zip(d_at, out_pa)],
+                                                     [a[0] for a in s_at])}
+        if prof:
+            pd = [prof.get(_profile_key(cfg, r["design"])) for r in rs]
+            ps = [prof.get(_profile_key(q["config"], q["design"])) for q in peers]
+            pairs["axial_speed_middle_m_s"] = ([_late_speed(p, True) for p in pd if p is not None],
+                                               [_late_speed(p, False) for p in ps if p is not None])
+        for key, (dv, sv) in pairs.items():
+            dv = [v for v in dv if v is not None]
+            sv = [v for v in sv if v is not None]
             diff = difference({"v": dv}, {"v": sv}, "v")
             row[key] = {"drum": _stats(dv), "slice": _stats(sv), "difference": diff,
                         "agree": None if diff is None else not diff["resolved"]}
+        row["outlet_flesh_per_area_kg_m2"] = _stats(out_pa)
         rows.append(row)
     return rows
 
@@ -1558,9 +1592,8 @@ def validation_lines(rows: list[dict]) -> list[str]:
              "speed over its second half, mean (sd, plans); drum minus slice with the Welch se. 'agree': within "
              "2 se, so the slice is not told apart from the drum by its plans' scatter; the se is the size of a "
              "difference this check could have seen.", "",
-             "| check / slice | design A/B/C | t (s) | flesh through the screen (kg/m^2): drum | slice | drum - slice (se) "
-             "| verdict | axial speed (m/s): drum | slice | drum - slice (se) | verdict |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| check / slice | design A/B/C | t (s) | quantity | drum mean (sd, plans) | slice mean (sd, plans) "
+             "| drum - slice (se) | verdict |", "|---|---|---|---|---|---|---|---|"]
 
     def cell(q, nd):
         m, sd, n = q
@@ -1573,21 +1606,34 @@ def validation_lines(rows: list[dict]) -> list[str]:
         return (f"{_fmt(d['difference'], nd)} ({_fmt(d['se'], nd)}) | "
                 + ("agree" if x["agree"] else "differ beyond 2 se"))
 
+    names = (("juice_per_area_kg_m2", "flesh through the screen (kg/m^2)", 4),
+             ("juice_and_outlet_per_area_kg_m2", "the same plus the drum's flesh out by its outlet (kg/m^2)", 4),
+             ("axial_speed_m_s", "axial speed, whole drum (m/s)", 5),
+             ("axial_speed_middle_m_s", "axial speed, the drum's middle third (m/s)", 5))
     for r in rows:
-        j, v = r["juice_per_area_kg_m2"], r["axial_speed_m_s"]
-        lines.append(f"| {r['config']} / {r['slice_config']} | {'/'.join(f'{x:g}' for x in r['design'])} | "
-                     f"{r['time_s']:g} | {cell(j['drum'], 4)} | {cell(j['slice'], 4)} | {verdict(j, 4)} | "
-                     f"{cell(v['drum'], 5)} | {cell(v['slice'], 5)} | {verdict(v, 5)} |")
+        head = f"| {r['config']} / {r['slice_config']} | {'/'.join(f'{x:g}' for x in r['design'])} | {r['time_s']:g} | "
+        for key, label, nd in names:
+            if key in r:
+                q = r[key]
+                lines.append(head + f"{label} | {cell(q['drum'], nd)} | {cell(q['slice'], nd)} | {verdict(q, nd)} |")
+        o = r["outlet_flesh_per_area_kg_m2"]
+        lines += ["", f"{r['config']} at {'/'.join(f'{x:g}' for x in r['design'])}: flesh out by the drum's outlet "
+                      f"unsieved {cell(o, 4)} kg/m^2 of screen; the slice's path to the outlet (850 mm) is not crossed "
+                      f"in {r['time_s']:g} s."]
     return lines
 
 
 def validation_at(out_dir) -> list[dict]:
     """``validation_section`` of the check drums under ``out_dir``/checks/drum3 against the slices
-    under ``out_dir``/checks/scratch (the adopted model's full runs); [] without check runs."""
+    under ``out_dir``/checks/scratch (the adopted model's full runs), with the axial profiles of
+    ``out_dir``/checks/axial_profile.json (``experiments.axial_profile``) where present; [] without
+    check runs."""
     d3, sc = Path(out_dir) / "checks" / "drum3", Path(out_dir) / "checks" / "scratch"
     if not d3.is_dir():
         return []
-    return validation_section(load(d3), load(sc) if sc.is_dir() else [])
+    pf = Path(out_dir) / "checks" / "axial_profile.json"
+    profiles = json.loads(pf.read_text()) if pf.exists() else None
+    return validation_section(load(d3), load(sc) if sc.is_dir() else [], profiles)
 
 
 def reference_key(data) -> str:
