@@ -35,7 +35,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--config", choices=tuple(CONFIGS), default="slice-closed",
                     help="slice-closed: the production model (periodic axial slice, screen closed all round, fed inside the drum); "
                          "slice: the same with the inlet opening and chute over the slice; reduced: 80 mm drum; "
-                         "full: 1150 mm; drum3: the slice's non-periodic check; drum3-closed: the production slice's")
+                         "full: 1150 mm; drum3: the slice's non-periodic check; drum3-closed: the production slice's; drum3-sealed: the same with an end wall for its outlet")
     ap.add_argument("--speed", type=float, default=110.0, help="A, roller speed (r/min)")
     ap.add_argument("--gap", type=float, default=3.0, help="B, scraper-screen gap (mm)")
     ap.add_argument("--angle", type=float, default=5.0, help="C, scraper inclination (deg)")

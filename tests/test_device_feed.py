@@ -134,6 +134,9 @@ def test_closed_drum3_is_the_closed_slice_three_times_long_with_an_end_wall_and_
         assert getattr(d3, f) == getattr(CLOSED, f), f
     assert sep_mod.perforated_area(d3.dims) == pytest.approx(3 * sep_mod.perforated_area(CLOSED.dims), rel=1e-12)
     d3.validate()
+    sealed = sep_mod.VALIDATION_SEALED                  # the same drum with an end wall for its outlet
+    assert sealed.dims == dataclasses.replace(d3.dims, outlet_wall=True) and sealed.feed_mass == d3.feed_mass
+    sealed.validate()
 
 
 def test_closed_slice_bodies_start_clear_of_the_blades():

@@ -177,6 +177,20 @@ def test_bad_design_names_the_parameter(kw, name):
         make_design(dims=DIMS, **args)
 
 
+def test_outlet_wall_closes_a_drum_at_its_far_end():
+    dims = Dimensions(length=0.09, inlet_length=0.085, outlet_wall=True).validate()
+    d = make_design(110.0, 3.0, 5.0, dims, F64)
+    ws = {w.name: w for w in device_walls(d, dims, MATS, dtype=F64)}
+    assert "outlet_wall" not in {w.name for w in device_walls(d, Dimensions(length=0.09, inlet_length=0.085), MATS,
+                                                              dtype=F64)}
+    dist, n, v = frame(ws["outlet_wall"], (0.08, 0.05, -0.1))
+    assert dist == pytest.approx(0.01, abs=1e-15) and np.allclose(n, [-1, 0, 0]) and np.allclose(v, 0)
+    assert frame(ws["outlet_wall"], (0.095, 0.0, 0.0))[0] == pytest.approx(-0.005, abs=1e-15)    # past it: inside
+    assert ws["outlet_wall"].material == MATS.index("steel")
+    with pytest.raises(ConfigError, match="dimensions.outlet_wall"):
+        Dimensions(length=DIMS.axial_period, periodic=True, outlet_wall=True).validate()
+
+
 def test_bad_dimensions_name_the_field():
     with pytest.raises(ConfigError, match="hole_diameter"):
         Dimensions(hole_diameter=0.01).validate()

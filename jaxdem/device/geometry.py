@@ -99,6 +99,7 @@ class Dimensions:
     axial_path: float = 0.850  # m, inlet-to-outlet path of the machine (1150 - 300 mm); periodic slice
     rows_along_axis: bool = False  # hole rows run along the axis (else round the circumference)
     inlet_opening: bool = True  # False: the screen is closed all round and the feed is inside the drum
+    outlet_wall: bool = False  # a non-periodic drum closed at x = L by an end wall: no seed outlet
 
     @property
     def circumferential_pitch(self) -> float:
@@ -146,7 +147,7 @@ class Dimensions:
             v = getattr(self, f.name)
             if f.name == "outlet_margin":
                 ok = v >= 0
-            elif f.name in ("periodic", "rows_along_axis", "inlet_opening"):
+            elif f.name in ("periodic", "rows_along_axis", "inlet_opening", "outlet_wall"):
                 ok = isinstance(v, bool)
             elif f.name == "helix_segments":
                 ok = isinstance(v, int) and v >= 1
@@ -165,6 +166,9 @@ class Dimensions:
             if abs(k - round(k)) > 1e-9 or round(k) < 1:
                 raise ConfigError(f"dimensions.length: a periodic slice must be a whole number of the hole pattern's "
                                   f"axial period {period:.6f} m, got {self.length} m")
+        if self.outlet_wall and self.periodic:
+            raise ConfigError("dimensions.outlet_wall: a periodic slice has no end walls (outlet_wall must be False "
+                              "with periodic True)")
         if self.inlet_width >= 2 * self.screen_radius or (self.inlet_length >= self.length and not self.periodic):
             raise ConfigError("dimensions.inlet_width/inlet_length: the inlet must fit on the screen "
                               f"(width < {2 * self.screen_radius} m, length < {self.length} m)")
@@ -347,8 +351,8 @@ def in_chute(x, dims: Dimensions):
 
 def device_walls(design: Design, dims: Dimensions, materials, pad_material: str | None = None,
                  dtype=jnp.float32) -> tuple:
-    """The device's walls: (screen, inlet_wall, shaft, scrapers[, pads]); a periodic slice has no
-    inlet wall.
+    """The device's walls: (screen, inlet_wall[, outlet_wall], shaft, scrapers[, pads]); a periodic
+    slice has no end wall, a drum with ``dims.outlet_wall`` a second one at x = L (normal -x).
 
     All of steel (the paper models every part as 304 steel, section 2.2.2); with ``pad_material``
     (a material name in ``materials``) the pads are a separate wall of that material.
@@ -367,7 +371,9 @@ def device_walls(design: Design, dims: Dimensions, materials, pad_material: str 
                   pad_height=f(dims.pad_height), blade_half=f(0.5 * dims.blade_thickness),
                   pad_half=f(0.5 * dims.pad_thickness),
                   segment=dims.length / dims.helix_segments if dims.periodic else 0.0)
-    fixed_parts = (screen, shaft) if dims.periodic else (screen, inlet, shaft)
+    outlet = Wall(Plane(jnp.asarray([dims.length, 0.0, 0.0], dtype), -ex), fixed, steel, "outlet_wall")
+    fixed_parts = ((screen, shaft) if dims.periodic else
+                   (screen, inlet, outlet, shaft) if dims.outlet_wall else (screen, inlet, shaft))
     if pad_material is None:
         return fixed_parts + (Wall(HelicalScrapers(**common, part="all"), roller, steel, "scrapers"),)
     pad = materials.index(pad_material)

@@ -1506,7 +1506,7 @@ def _calibration_figure(records, sec, out_dir) -> str:
 
 
 #: Each non-periodic check and the periodic slice it checks (``separator.VALIDATION``, ``VALIDATION_CLOSED``).
-VALIDATES = {"drum3": "slice", "drum3-closed": "slice-closed"}
+VALIDATES = {"drum3": "slice", "drum3-closed": "slice-closed", "drum3-sealed": "slice-closed"}
 
 
 def _run_model(r) -> tuple:

@@ -240,8 +240,13 @@ PRODUCTION = SLICE_CLOSED
 VALIDATION_CLOSED = dataclasses.replace(
     SLICE_CLOSED, name="drum3-closed", feed_mass=SLICE_CLOSED.feed_mass * 3,
     dims=dataclasses.replace(VALIDATION.dims, inlet_opening=False))
+#: ``VALIDATION_CLOSED`` with an end wall at x = L in place of the open outlet: without the outlet's
+#: discharge (the bed drains towards an open end: its axial speed rises along the drum), the
+#: periodic boundary and the segmented helix are what the slice differs from it in.
+VALIDATION_SEALED = dataclasses.replace(VALIDATION_CLOSED, name="drum3-sealed",
+                                        dims=dataclasses.replace(VALIDATION_CLOSED.dims, outlet_wall=True))
 CONFIGS = {"slice": SLICE, "slice-closed": SLICE_CLOSED, "full": FULL, "reduced": REDUCED, "drum3": VALIDATION,
-           "drum3-closed": VALIDATION_CLOSED, "slice-axial": SLICE_AXIAL}
+           "drum3-closed": VALIDATION_CLOSED, "drum3-sealed": VALIDATION_SEALED, "slice-axial": SLICE_AXIAL}
 
 
 # ---------------------------------------------------------------- pytrees
