@@ -411,6 +411,11 @@ def test_closed_drum3_check_compares_per_area_and_axial_speed_with_the_same_mode
     more = [_check_rec("drum3-closed", p, 1.5 * (1.23 + 0.03 * p), [0.0, 0.0, 2e-3, 2e-3, 2e-3], 0.3) for p in range(3)]
     j = report.validation_section(more, slices)[0]["juice_per_area_kg_m2"]
     assert j["agree"] is False and j["difference"]["difference"] == pytest.approx(2.1, rel=1e-12)
+    # a drum run for 0.5 s is read against the 1 s slices at 0.5 s (their juice 0.2 kg there: 2 kg/m^2)
+    half = [dict(r, design=dict(r["design"], time_s=0.5)) for r in same]
+    h = report.validation_section(half, slices)[0]
+    assert h["time_s"] == 0.5 and h["slice_plans"] == [0, 1, 2]
+    assert h["juice_per_area_kg_m2"]["slice"][0] == pytest.approx(2.0, rel=1e-12)
     # two drum plans: unresolved, not "agree"
     row = report.validation_section(same[:2], slices)[0]
     assert row["juice_per_area_kg_m2"]["agree"] is None

@@ -1535,7 +1535,7 @@ def validation_section(drums, slices, profiles: dict | None = None) -> list[dict
     each group of check runs (``VALIDATES``' configs) at one design, model (``_run_model``) and
     machine time t: flesh through the screen per unit perforated area at t and the bed's mean axial
     speed over [t/2, t] (``_at``) of the drum's runs and of the checked slice's runs at the same
-    design, model and time; their means, sds (ddof 1) and plans, and drum minus slice with the
+    design and model, run for t or longer and read at t; their means, sds (ddof 1) and plans, and drum minus slice with the
     Welch se (``design.compare.difference``: None below 3 plans a side). ``agree`` is True when
     the difference lies within 2 se (the slice is not told apart from the drum by its plans'
     scatter), False beyond, None when unresolved for want of plans. Also the drum's flesh that left
@@ -1553,8 +1553,9 @@ def validation_section(drums, slices, profiles: dict | None = None) -> list[dict
             groups.setdefault((r["config"], design_of(r), _run_model(r), r["design"]["time_s"]), []).append(r)
     rows = []
     for (cfg, des, model, t_end), rs in sorted(groups.items(), key=lambda kv: str(kv[0])):
+        # a slice run at least as long as the drum's, read at the drum's end time
         peers = [q for q in slices if q.get("config") == VALIDATES[cfg] and design_of(q) == des
-                 and _run_model(q) == model and q["design"].get("time_s") == t_end]
+                 and _run_model(q) == model and (q["design"].get("time_s") or 0.0) >= t_end - 1e-9]
         d_at, s_at = [_at(r, t_end) for r in rs], [_at(q, t_end) for q in peers]
         row = {"config": cfg, "slice_config": VALIDATES[cfg], "design": list(des), "time_s": t_end,
                "model": {"strength_Pa": model[0], "pulp_cohesion": model[1], "pulp_drain_m": model[2],
