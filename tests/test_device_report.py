@@ -434,4 +434,6 @@ def test_closed_drum3_check_compares_per_area_and_axial_speed_with_the_same_mode
     m = report.validation_section(same, slices, profiles)[0]["axial_speed_middle_m_s"]
     assert m["drum"][0] == pytest.approx(0.021, rel=1e-12) and m["slice"][0] == pytest.approx(0.001, rel=1e-12)
     assert m["agree"] is False
+    by = report.validation_section(same, slices, profiles)[0]["axial_speed_by_bin_m_s"]
+    np.testing.assert_allclose(by, [0.0, 0.021, 0.09], rtol=1e-12)
     assert "middle third" in "\n".join(report.validation_lines([report.validation_section(same, slices, profiles)[0]]))

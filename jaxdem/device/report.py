@@ -1572,6 +1572,10 @@ def validation_section(drums, slices, profiles: dict | None = None) -> list[dict
             ps = [prof.get(_profile_key(q["config"], q["design"])) for q in peers]
             pairs["axial_speed_middle_m_s"] = ([_late_speed(p, True) for p in pd if p is not None],
                                                [_late_speed(p, False) for p in ps if p is not None])
+            # the drum's late axial speed per bin (end wall first), mean over its plans
+            bins = [[b["axial_speed_m_s"] for b in p["late"]] for p in pd if p is not None]
+            row["axial_speed_by_bin_m_s"] = ([_stats([b[i] for b in bins if b[i] is not None])[0]
+                                              for i in range(len(bins[0]))] if bins else None)
         for key, (dv, sv) in pairs.items():
             dv = [v for v in dv if v is not None]
             sv = [v for v in sv if v is not None]
@@ -1621,6 +1625,11 @@ def validation_lines(rows: list[dict]) -> list[str]:
         lines += ["", f"{r['config']} at {'/'.join(f'{x:g}' for x in r['design'])}: flesh out by the drum's outlet "
                       f"unsieved {cell(o, 4)} kg/m^2 of screen; the slice's path to the outlet (850 mm) is not crossed "
                       f"in {r['time_s']:g} s."]
+        by = r.get("axial_speed_by_bin_m_s")
+        if by:
+            lines[-1] += (" The drum's axial speed over the second half of the run, by third from the end wall to the "
+                          f"{'sealed end' if r['config'] == 'drum3-sealed' else 'outlet'}: "
+                          + " / ".join(_fmt(v, 4) for v in by) + " m/s (mean over its plans).")
     return lines
 
 
