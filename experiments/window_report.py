@@ -208,6 +208,9 @@ def main(argv=None) -> int:
                   "without the Bernoulli draw's noise), the like-for-like quantity for the surrogate's G2; it is "
                   "listed where the runs record it and the verdict count below is over the hard outcomes."]
             L += ["", "Verdicts: " + ", ".join(f"{v} {verdicts.count(v)}" for v in sorted(set(verdicts))) + "."]
+            ve = [fac["G2_expected"]["verdict"] for fac in sa["factors"].values() if "G2_expected" in fac]
+            if ve:
+                L += ["", "Expected-G2 verdicts: " + ", ".join(f"{v} {ve.count(v)}" for v in sorted(set(ve))) + "."]
         if centre.get("cost"):
             c = centre["cost"]
             mem = c.get("memory", {})
