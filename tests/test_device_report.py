@@ -428,7 +428,10 @@ def test_closed_drum3_check_compares_per_area_and_axial_speed_with_the_same_mode
     assert row["juice_and_outlet_per_area_kg_m2"]["drum"][0] == pytest.approx(4.3, rel=1e-12)
     # profiles: the drum's middle bin against the mean over the slice's bins, matched by config, design and plan
     def prof(r, late):
-        return {"config": r["config"], "design": r["design"], "late": [{"axial_speed_m_s": v} for v in late]}
+        # snapshots at 0.25 s (outside [0.5, 1] s: ignored) and 0.5, 1 s carrying ``late``
+        snap = lambda t, v: {"time_s": t, "bins": [{"axial_speed_m_s": x} for x in v]}
+        return {"config": r["config"], "design": r["design"], "bins": 3,
+                "snapshots": [snap(0.25, [9.0, 9.0, 9.0]), snap(0.5, late), snap(1.0, late)]}
     profiles = {f"d{p}": prof(same[p], [0.0, 0.02 + 0.001 * p, 0.09]) for p in range(3)}
     profiles.update({f"s{p}": prof(slices[p], [0.001 * p, 0.001 * p, 0.001 * p]) for p in range(3)})
     m = report.validation_section(same, slices, profiles)[0]["axial_speed_middle_m_s"]

@@ -1520,14 +1520,31 @@ def _profile_key(config: str, design: dict) -> tuple:
             design.get("flesh_strength_Pa"), design.get("pulp_cohesion"), design.get("pulp_drain_exponent"))
 
 
-def _late_speed(prof: dict, middle: bool):
-    """A profile record's (``experiments.axial_profile``) late axial speed: its middle bin's, or
-    (``middle`` False, a periodic slice whose bins are alike) the mean over its bins."""
-    v = [b["axial_speed_m_s"] for b in prof["late"]]
-    if middle:
-        return v[len(v) // 2]
+def _late_speed(prof: dict, middle: bool, t_end: float):
+    """A profile record's (``experiments.axial_profile``) axial speed over [t_end/2, t_end] (the
+    window of ``_at``), the mean over its snapshots there: of its middle bin, or (``middle``
+    False, a periodic slice whose bins are alike) of the mean over its bins; None without one."""
+    v = []
+    for s in prof["snapshots"]:
+        if 0.5 * t_end - 1e-9 <= s["time_s"] <= t_end + 1e-9:
+            b = [x["axial_speed_m_s"] for x in s["bins"]]
+            if middle:
+                v.append(b[len(b) // 2])
+            else:
+                b = [x for x in b if x is not None]
+                v.append(float(np.mean(b)) if b else None)
     v = [x for x in v if x is not None]
     return float(np.mean(v)) if v else None
+
+
+def _bin_speeds(prof: dict, t_end: float) -> list:
+    """Per bin of a profile record, its mean axial speed over the snapshots in [t_end/2, t_end]."""
+    snaps = [s for s in prof["snapshots"] if 0.5 * t_end - 1e-9 <= s["time_s"] <= t_end + 1e-9]
+    out = []
+    for i in range(prof["bins"]):
+        v = [s["bins"][i]["axial_speed_m_s"] for s in snaps if s["bins"][i]["axial_speed_m_s"] is not None]
+        out.append(float(np.mean(v)) if v else None)
+    return out
 
 
 def validation_section(drums, slices, profiles: dict | None = None) -> list[dict]:
@@ -1543,7 +1560,7 @@ def validation_section(drums, slices, profiles: dict | None = None) -> list[dict
     outlet, 850 mm, is not crossed in 1 s) and the same comparison for the flesh through the screen
     plus that (``juice_and_outlet_per_area_kg_m2``). With ``profiles`` (the records of
     ``experiments.axial_profile`` by run name): the axial speed of the drum's middle bin, away from
-    its end wall and its outlet, against the slice's (``axial_speed_middle_m_s``)."""
+    its end wall and its outlet, over [t/2, t], against the slice's (``axial_speed_middle_m_s``)."""
     from design.compare import difference
     from .separator import CONFIGS, perforated_area
     prof = {_profile_key(p["config"], p["design"]): p for p in (profiles or {}).values()}
@@ -1570,10 +1587,10 @@ def validation_section(drums, slices, profiles: dict | None = None) -> list[dict
         if prof:
             pd = [prof.get(_profile_key(cfg, r["design"])) for r in rs]
             ps = [prof.get(_profile_key(q["config"], q["design"])) for q in peers]
-            pairs["axial_speed_middle_m_s"] = ([_late_speed(p, True) for p in pd if p is not None],
-                                               [_late_speed(p, False) for p in ps if p is not None])
-            # the drum's late axial speed per bin (end wall first), mean over its plans
-            bins = [[b["axial_speed_m_s"] for b in p["late"]] for p in pd if p is not None]
+            pairs["axial_speed_middle_m_s"] = ([_late_speed(p, True, t_end) for p in pd if p is not None],
+                                               [_late_speed(p, False, t_end) for p in ps if p is not None])
+            # the drum's axial speed per bin (end wall first) over [t_end/2, t_end], mean over its plans
+            bins = [_bin_speeds(p, t_end) for p in pd if p is not None]
             row["axial_speed_by_bin_m_s"] = ([_stats([b[i] for b in bins if b[i] is not None])[0]
                                               for i in range(len(bins[0]))] if bins else None)
         for key, (dv, sv) in pairs.items():
@@ -1591,7 +1608,7 @@ def validation_lines(rows: list[dict]) -> list[str]:
     """The report's table of ``validation_section``."""
     if not rows:
         return []
-    lines = ["", "## The production slice against a non-periodic drum three slices long (drum3-closed)", "",
+    lines = ["", "## The production slice against non-periodic drums three slices long (drum3-closed, drum3-sealed)", "",
              "Each row: the check drum's runs against the periodic slice's at the same design, model and machine "
              "time; flesh through the screen per unit perforated area at the end time and the bed's mean axial "
              "speed over its second half, mean (sd, plans); drum minus slice with the Welch se. 'agree': within "
