@@ -1,15 +1,14 @@
 """The bed along the drum axis over device runs, from their HDF5 snapshots: the check drum's
 axial speed away from its end wall and its outlet, against the periodic slice's.
 
-    python -m experiments.axial_profile RUN.h5 [RUN.h5 ...] [--bins 3] [--t-from 0.5] \
+    python -m experiments.axial_profile RUN.h5 [RUN.h5 ...] [--bins 3] \
         --out experiments/results/device/checks/axial_profile.json [--merge]
 
 Each run file is written by ``experiments.separator --out RUN.h5 --snapshot-every 0.05``; its
 config (drum length, periodic or not) and design come from the file. Per run and snapshot
 (``jaxdem.device.io.axial_profile``): per axial bin the spheres of each kind, the mass and the
-mass-weighted mean axial velocity; and per bin the mean of that velocity over the snapshots at
-t >= ``--t-from`` (key ``late``). The device report (``report.validation_section``) reads the
-check drum's middle bin against the slice's mean over its bins. ``--merge`` keeps the runs
+mass-weighted mean axial velocity. The device report (``report.validation_section``) reads the
+check drum's middle bin against the slice's mean over its bins, over the second half of the run. ``--merge`` keeps the runs
 already in ``--out``.
 """
 from __future__ import annotations
@@ -22,8 +21,8 @@ from pathlib import Path
 import numpy as np
 
 
-def profile_of(path, bins: int, t_from: float) -> dict:
-    """One run file's record: config name, design, per-snapshot profiles and the late means."""
+def profile_of(path, bins: int) -> dict:
+    """One run file's record: config name, design and per-snapshot profiles."""
     from jaxdem.device import io as dio
     from jaxdem.materials import paper_materials, with_pulp
     meta = dio.read_meta(path)
@@ -34,36 +33,27 @@ def profile_of(path, bins: int, t_from: float) -> dict:
     density = np.asarray(mats.density, float)
     snaps = [dio.axial_profile(s, dims["length"], density, bins, periodic=dims["periodic"])
              for s in dio.read_snapshots(path)]
-    late = []
-    for i in range(bins):
-        v = [s["bins"][i]["axial_speed_m_s"] for s in snaps
-             if s["time_s"] >= t_from - 1e-9 and s["bins"][i]["axial_speed_m_s"] is not None]
-        late.append({"axial_speed_m_s": float(np.mean(v)) if v else None, "snapshots": len(v)})
     return {"config": cfg["name"], "design": meta["design"], "length_m": dims["length"], "periodic": dims["periodic"],
-            "bins": bins, "t_from_s": t_from, "late": late, "snapshots": snaps}
+            "bins": bins, "snapshots": snaps}
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("runs", nargs="+")
     ap.add_argument("--bins", type=int, default=3)
-    ap.add_argument("--t-from", type=float, default=0.5, help="s: the late means start here")
     ap.add_argument("--out", default=None)
     ap.add_argument("--merge", action="store_true", help="keep the other runs already in --out")
     a = ap.parse_args(argv)
     if a.bins < 1:
         ap.error(f"--bins: must be >= 1, got {a.bins}")
-    if not a.t_from >= 0:
-        ap.error(f"--t-from: must be >= 0 s, got {a.t_from}")
-    doc = {Path(p).stem: profile_of(p, a.bins, a.t_from) for p in a.runs}
+    doc = {Path(p).stem: profile_of(p, a.bins) for p in a.runs}
     if a.merge and a.out and Path(a.out).exists():
         doc = {**json.loads(Path(a.out).read_text()), **doc}
     text = json.dumps(doc, indent=1, allow_nan=False)
     if a.out:
         Path(a.out).parent.mkdir(parents=True, exist_ok=True)
         Path(a.out).write_text(text)
-    for k, r in doc.items():
-        print(k, r["config"], [None if b["axial_speed_m_s"] is None else round(b["axial_speed_m_s"], 5) for b in r["late"]])
+    print(f"wrote {a.out}" if a.out else text)
     return 0
 
 

@@ -1520,23 +1520,6 @@ def _profile_key(config: str, design: dict) -> tuple:
             design.get("flesh_strength_Pa"), design.get("pulp_cohesion"), design.get("pulp_drain_exponent"))
 
 
-def _late_speed(prof: dict, middle: bool, t_end: float):
-    """A profile record's (``experiments.axial_profile``) axial speed over [t_end/2, t_end] (the
-    window of ``_at``), the mean over its snapshots there: of its middle bin, or (``middle``
-    False, a periodic slice whose bins are alike) of the mean over its bins; None without one."""
-    v = []
-    for s in prof["snapshots"]:
-        if 0.5 * t_end - 1e-9 <= s["time_s"] <= t_end + 1e-9:
-            b = [x["axial_speed_m_s"] for x in s["bins"]]
-            if middle:
-                v.append(b[len(b) // 2])
-            else:
-                b = [x for x in b if x is not None]
-                v.append(float(np.mean(b)) if b else None)
-    v = [x for x in v if x is not None]
-    return float(np.mean(v)) if v else None
-
-
 def _bin_speeds(prof: dict, t_end: float) -> list:
     """Per bin of a profile record, its mean axial speed over the snapshots in [t_end/2, t_end]."""
     snaps = [s for s in prof["snapshots"] if 0.5 * t_end - 1e-9 <= s["time_s"] <= t_end + 1e-9]
@@ -1587,10 +1570,11 @@ def validation_section(drums, slices, profiles: dict | None = None) -> list[dict
         if prof:
             pd = [prof.get(_profile_key(cfg, r["design"])) for r in rs]
             ps = [prof.get(_profile_key(q["config"], q["design"])) for q in peers]
-            pairs["axial_speed_middle_m_s"] = ([_late_speed(p, True, t_end) for p in pd if p is not None],
-                                               [_late_speed(p, False, t_end) for p in ps if p is not None])
-            # the drum's axial speed per bin (end wall first) over [t_end/2, t_end], mean over its plans
+            # the drum's middle bin (away from its end walls) against the mean over the slice's bins (alike)
             bins = [_bin_speeds(p, t_end) for p in pd if p is not None]
+            sl = [[v for v in _bin_speeds(p, t_end) if v is not None] for p in ps if p is not None]
+            pairs["axial_speed_middle_m_s"] = ([b[len(b) // 2] for b in bins],
+                                               [float(np.mean(v)) if v else None for v in sl])
             row["axial_speed_by_bin_m_s"] = ([_stats([b[i] for b in bins if b[i] is not None])[0]
                                               for i in range(len(bins[0]))] if bins else None)
         for key, (dv, sv) in pairs.items():
