@@ -339,42 +339,52 @@ def test_drain_model_section_calibrates_beta_and_predicts_table8_with_it(tmp_pat
 def test_scratch_measures_calibrate_each_scale_choose_on_the_speed_pair_and_predict_the_edges():
     """One seed per run. At the centre (3 plans) every measure gives the same load, so each scale
     is L / -ln(1 - 0.03922) (to the Newton tolerance); at 70 / 150 r/min (3 mm, 5 deg, 3 plans) abrasion's loads give
-    expected G2 = Table 8's quadratic ends (+- 0.1 by plan), the peak force stays flat and the
-    impact energy falls: abrasion is chosen, with its speed effect Table 8's 3.7975 (to 1e-5). At
-    the 12 edge settings abrasion's G2 is Table 8's + 1: RMSE 1, Spearman 1."""
+    expected G2 = Table 8's quadratic ends (+- 0.1 by plan), the peak force stays flat, the
+    impact energy falls by 2 points, blade abrasion rises by 0.5 and pinch abrasion by 6: abrasion
+    is chosen, with its speed effect Table 8's 3.7975 (to 1e-5). At the 12 edge settings abrasion's
+    G2 is Table 8's + 1: RMSE 1, Spearman 1. Four more edge runs (plan 1) carry only the first three
+    measures: the comparison keeps the runs with all five, the chosen measure's RSM takes all."""
     from jaxdem.device import calibration, damage
     paper = calibration.paper_speed_effect("G2")
     target = calibration.paper_targets()["G2"]
     load = lambda pct, s: -s * math.log1p(-pct / 100.0)  # the load that gives G2 = pct at scale s
-    s_true = {"load_sum": 2.0 ** 4, "impact": 1e-3, "abrasion": 0.4}
+    s_true = {"load_sum": 2.0 ** 4, "impact": 1e-3, "abrasion": 0.4, "blade_abrasion": 0.05, "pinch_abrasion": 2e-3}
+    energies = [m for m in damage.MEASURES if m is not damage.PEAK_FORCE]
 
-    def rec(a, b, c, plan, pct):
+    def rec(a, b, c, plan, pct, measures=energies):
         r = _pulp_rec(a, b, c, plan, 5.0, loads=[load(pct["load_sum"], s_true["load_sum"])])
-        r["seed_loads"].update(impact_J=[load(pct["impact"], s_true["impact"])],
-                               abrasion_J=[load(pct["abrasion"], s_true["abrasion"])], u=[0.5])
+        r["seed_loads"].update({m.record_key: [load(pct[m.key], s_true[m.key])] for m in measures}, u=[0.5])
         return dict(r, name=f"{r['name']}{a}{b}{c}")
-    same = lambda v: {"load_sum": v, "impact": v, "abrasion": v}
+    same = lambda v: {m.key: v for m in damage.MEASURES}
     runs = [rec(110, 3, 5, p, same(target)) for p in range(3)]
     for p, d in enumerate((-0.1, 0.0, 0.1)):
-        runs.append(rec(70, 3, 5, p, {"load_sum": target, "impact": target + 1.0, "abrasion": paper["fit_G2_lo_pct"] + d}))
-        runs.append(rec(150, 3, 5, p, {"load_sum": target, "impact": target - 1.0, "abrasion": paper["fit_G2_hi_pct"] + d}))
+        runs.append(rec(70, 3, 5, p, {"load_sum": target, "impact": target + 1.0, "abrasion": paper["fit_G2_lo_pct"] + d,
+                                      "blade_abrasion": target, "pinch_abrasion": target - 3.0}))
+        runs.append(rec(150, 3, 5, p, {"load_sum": target, "impact": target - 1.0, "abrasion": paper["fit_G2_hi_pct"] + d,
+                                       "blade_abrasion": target + 0.5, "pinch_abrasion": target + 3.0}))
     rows = [t for t in report._table8_rows() if any(t["coded"])]
     runs += [rec(*t["design"], 0, same(t["G2"] + 1.0)) for t in rows]
-    model = report.provisional_model(runs)
-    sm = calibration.scratch_measures(runs, model)
+    older = [rec(*t["design"], 1, same(t["G2"] + 1.0), measures=energies[:2]) for t in rows[:4]]
+    model = report.provisional_model(runs + older)
+    sm = calibration.scratch_measures(runs + older, model)
     assert sm["runs"] == len(runs) and sm["chosen"] == "abrasion"
+    assert sm["rsm"]["runs"] == len(runs + older) - 6  # the speed pair is off Table 8's settings
     by = {m["measure"]: m for m in sm["measures"]}
+    assert sorted(by) == sorted(m.key for m in damage.MEASURES)
     for key, m in by.items():
         assert m["calibration"]["value"] == pytest.approx(s_true[key] if key != "load_sum" else 2.0, rel=1e-6)
     # to the scales' Newton tolerance (1e-6 points of G2)
     assert by["abrasion"]["speed"]["mean"] == pytest.approx(paper["effect_pct"], abs=1e-5)
     assert by["load_sum"]["speed"]["mean"] == pytest.approx(0.0, abs=1e-5)
     assert by["impact"]["speed"]["mean"] == pytest.approx(-2.0, abs=1e-5)
+    assert by["blade_abrasion"]["speed"]["mean"] == pytest.approx(0.5, abs=1e-5)
+    assert by["pinch_abrasion"]["speed"]["mean"] == pytest.approx(6.0, abs=1e-5)
     pr = by["abrasion"]["prediction"]
     assert pr["points_run_G2"] == 12 and pr["rmse_G2"] == pytest.approx(1.0, abs=1e-5)
     assert pr["spearman_G2"] == pytest.approx(1.0, abs=1e-12)
     md = "\n".join(report.scratch_measure_lines(sm))
     assert "Chosen on the speed pair (nearest in points): screen abrasion (Archard)" in md and f"Runs: {len(runs)}." in md
+    assert "## Scratch rule: five load measures" in md
     assert damage.measure_named(sm["chosen"]) is damage.ABRASION
 
 

@@ -1,5 +1,6 @@
-"""The two scratch measures recorded beside the peak-force Weibull sum (``damage.MEASURES``):
-normal impact energy on steel and Archard abrasion on the screen. Each against its formula on
+"""The scratch measures recorded beside the peak-force Weibull sum (``damage.MEASURES``):
+normal impact energy on steel, Archard abrasion on the screen, on the scrapers and while pinched
+between both. Each against its formula on
 constructed contacts, its bookkeeping over a constructed event sequence, and the device step's
 integral of the abrasion power; G2 scored on each measure (``outcomes.g2_at_scale``)."""
 import jax
@@ -18,10 +19,11 @@ from jaxdem.device import damage  # noqa: E402
 from jaxdem.device.geometry import screen_shape  # noqa: E402
 from jaxdem.device.outcomes import g2_at_scale  # noqa: E402
 from jaxdem.device.separator import (REDUCED, build_custom, device_params_of, device_state,  # noqa: E402
-                                     screen_abrasion_power, screen_contact)
+                                     blade_abrasion_power, screen_abrasion_power, screen_contact)
 from jaxdem.engine import run  # noqa: E402
 from jaxdem.errors import ConfigError  # noqa: E402
 from jaxdem.geometry import RigidMotion, Wall  # noqa: E402
+from jaxdem.geometry.sdf import Plane  # noqa: E402
 from jaxdem.pytree import replace  # noqa: E402
 
 F64 = jnp.float64
@@ -96,6 +98,55 @@ def test_abrasion_power_is_hertz_force_times_sliding_speed_on_the_screen():
     np.testing.assert_allclose(power[:3], [f * math.hypot(0.2, 0.5), f * 40.0 * (r - d), 0.0], rtol=1e-12, atol=1e-15)
 
 
+def make_blade(pos, vel, omega, h):
+    """Spheres, the screen and a steel "scrapers" wall: the plane z = h (free side +z) turning about
+    the x axis at ``omega`` rad/s, so its surface at (x, y, h) moves at omega (0, -h, y)."""
+    mats = jaxdem.paper_materials(dtype=F64)
+    parts = jaxdem.make_particles(np.array(pos), np.full(len(pos), 1.5e-3), "seed", mats, vel=np.array(vel), dtype=F64)
+    steel = mats.index("steel")
+    blade = Wall(Plane(jnp.array([0.0, 0.0, h], F64), jnp.array([0.0, 0.0, 1.0], F64)),
+                 RigidMotion.rotation(jnp.zeros(3, F64), [1.0, 0.0, 0.0], omega, F64), steel, "scrapers")
+    walls = (Wall(screen_shape(DIMS, F64), RigidMotion.fixed(F64), steel, "screen"), blade)
+    return build_custom(CFG, parts, mats, walls=walls, dt=2e-5)
+
+
+def test_blade_abrasion_is_hertz_force_times_slip_against_the_moving_blade_and_pinch_needs_both():
+    """A blade plane z = h = 0.12 m turning at 12 rad/s (its surface at (x, y, h) moves at
+    12 (0, -h, y)). Sphere 0 lies on it 0.1 mm deep at y = 0.02 moving (0.3, 0.1, 0): slip
+    v - v_w = (0.3, 0.1 + 12 h, *) with the normal part projected out, P_b = F_hertz(0.1 mm) |v_t|.
+    Sphere 1 touches the blade 0.05 mm deep and the screen 0.1 mm deep at once (y placed on the
+    screen circle, free of spin): pinch = its screen power + its blade power. Sphere 2 is 1 mm off
+    the blade: 0 on both. Float64 to 1e-12."""
+    r, h, om = 1.5e-3, 0.12, 12.0
+    rs = DIMS.screen_radius
+    z1 = h + r - 5e-5
+    y1 = math.sqrt((rs - r + 1e-4) ** 2 - z1 ** 2)
+    pos = [[0.05, 0.02, h + r - 1e-4], [0.07, y1, z1], [0.09, 0.0, h + r + 1e-3]]
+    vel = [[0.3, 0.1, 0.0], [0.2, 0.0, 0.0], [0.0, 0.5, 0.0]]
+    sep = make_blade(pos, vel, om, h)
+    dp = device_params_of(sep.system)
+    p = sep.state.particles
+    screen = screen_contact(dp, p)
+    blade, pinch = (np.asarray(a) for a in blade_abrasion_power(dp, sep.system.walls, p, 0.0, screen))
+    est = float(dp.steel_estar[p.material[0]])
+    f0, f1 = hertz_np(est, r, 1e-4), hertz_np(est, r, 5e-5)
+    want0 = f0 * math.hypot(0.3, 0.1 + om * h)
+    want1 = f1 * math.hypot(0.2, om * h)
+    np.testing.assert_allclose(blade, [want0, want1, 0.0], rtol=1e-12, atol=1e-15)
+    screen1 = float(screen_abrasion_power(p, screen)[1])
+    assert float(screen.force[0]) == 0.0 and screen1 > 0
+    np.testing.assert_allclose(pinch, [0.0, screen1 + want1, 0.0], rtol=1e-12, atol=1e-15)
+    # the device step integrates both powers of the state after the step (blade at its time)
+    s1, _ = run(sep.system, sep.state, 1, 1, sep.hooks)
+    p1 = s1.particles
+    b1, q1 = blade_abrasion_power(dp, sep.system.walls, p1, s1.time, screen_contact(dp, p1))
+    dmg = device_state(sep.system, s1).damage
+    dt = float(sep.system.dt)
+    assert float(b1[0]) > 0 and float(q1[1]) > 0
+    np.testing.assert_allclose(np.asarray(dmg.blade_abrasion), np.asarray(b1) * dt, rtol=1e-12, atol=1e-18)
+    np.testing.assert_allclose(np.asarray(dmg.pinch_abrasion), np.asarray(q1) * dt, rtol=1e-12, atol=1e-18)
+
+
 def test_device_step_integrates_the_abrasion_power():
     """A sphere sliding round the screen while pressed into it: after one device step the
     recorded abrasion is the power of the state after the step times dt (float64, 1e-12); after
@@ -111,7 +162,10 @@ def test_device_step_integrates_the_abrasion_power():
     want = float(screen_abrasion_power(s1.particles, screen_contact(dp, s1.particles))[0]) * dt
     assert want > 0 and got == pytest.approx(want, rel=1e-12)
     s2, _ = run(sep.system, s1, 199, 199, sep.hooks)
-    assert float(device_state(sep.system, s2).damage.abrasion[0]) > got
+    d2 = device_state(sep.system, s2).damage
+    assert float(d2.abrasion[0]) > got
+    # no scrapers: no blade or pinch work
+    assert float(d2.blade_abrasion[0]) == 0.0 and float(d2.pinch_abrasion[0]) == 0.0
 
 
 def test_g2_on_each_measure_follows_its_hazard_and_a_bad_key_is_named():
@@ -135,15 +189,17 @@ def test_g2_on_each_measure_follows_its_hazard_and_a_bad_key_is_named():
 
 
 def test_the_rule_scores_the_measure_its_params_name():
-    """DamageParams.measure picks the hazard: abrasion / s and impact / s per sphere, added per clump
+    """DamageParams.measure picks the hazard: abrasion / s, impact / s, blade and pinch abrasion / s per sphere, added per clump
     (P = 1 - exp(-H_b)), float64 to 1e-12; the peak-force default is unchanged; a bad measure is a
     ConfigError in the params and in the device config naming ``config.scratch_measure``."""
     st = damage.DamageState(closed=jnp.array([16.0, 0.0, 1.0]), last=jnp.zeros((3, 1)),
-                            impact=jnp.array([1e-4, 2e-4, 5e-4]), abrasion=jnp.array([1e-3, 3e-3, 0.0]))
+                            impact=jnp.array([1e-4, 2e-4, 5e-4]), abrasion=jnp.array([1e-3, 3e-3, 0.0]),
+                            blade_abrasion=jnp.array([2e-3, 0.0, 6e-3]), pinch_abrasion=jnp.array([0.0, 1e-3, 4e-3]))
     body = jnp.array([0, 0, 1])
     args = (jnp.zeros((3, 1)), jnp.full(3, 5e6), jnp.full(3, 1.5e-3), body, 2)
     for key, s, want in [("abrasion", 2e-3, [4e-3 / 2e-3, 0.0]), ("impact", 1e-4, [3.0, 5.0]),
-                         ("load_sum", 2.0, [16.0 / 16.0, 1.0 / 16.0])]:
+                         ("load_sum", 2.0, [16.0 / 16.0, 1.0 / 16.0]), ("blade_abrasion", 1e-3, [2.0, 6.0]),
+                         ("pinch_abrasion", 1e-3, [1.0, 4.0])]:
         prm = damage.damage_params(s, damage.WEIBULL_MODULUS, F64, measure=key)
         got = np.asarray(damage.seed_scratch_probability(prm, st, *args))
         np.testing.assert_allclose(got, -np.expm1(-np.array(want)), rtol=1e-12)

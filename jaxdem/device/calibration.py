@@ -343,7 +343,9 @@ def scratch_measures(runs, model: dict) -> dict:
       paper's being its 4 pairs' sd / 2 -- ranking by it would favour the noisiest measure);
     * Table 8's 12 edge points predicted (``report.prediction_section`` with the measure's expected
       G2): RMSE, Spearman rho, the A, B, C, AB contrasts with se from the centre's plan scatter;
-    * for the chosen measure, the paper's RSM on these runs (``report.rsm_section``, hard G2 on it).
+    * for the chosen measure, the paper's RSM on every run that records it (``report.rsm_section``,
+      hard G2 on it): a measure added later, recorded by re-runs of only some settings, narrows the
+      comparison of measures to those re-runs but not the chosen one's surface.
 
     The expected G2 (``g2_at_scale``'s smooth value) is the model's G2 without the draw noise of
     the hard count (E[hard] = expected, exactly): the same quantity at a smaller variance."""
@@ -376,5 +378,6 @@ def scratch_measures(runs, model: dict) -> dict:
         from .damage import measure_named
         from .report import rsm_section
         c = next(x for x in out["measures"] if x["measure"] == out["chosen"])["calibration"]
-        out["rsm"] = rsm_section(keep, model, c["value"], measure=measure_named(out["chosen"]))
+        chosen = measure_named(out["chosen"])
+        out["rsm"] = rsm_section([r for r in runs if has_measure(r, chosen)], model, c["value"], measure=chosen)
     return out

@@ -41,13 +41,16 @@ G2 = sum m_b P_b / sum m_b (mass-weighted mean probability over the seeds in the
 exactly the expected value of the hard G2 = sum m_b 1{u_b < P_b} / sum m_b -- not a tail that is
 non-zero for any load (``scratch_rate``). P_b is differentiable in F0, m, and the loads.
 
-Two more load measures (``MEASURES``), recorded in every run beside the peak-force sum so that
+Four more load measures (``MEASURES``), recorded in every run beside the peak-force sum so that
 a scratch rule can be chosen and tested on the same runs (``calibration.scratch_measures``):
 ``impact`` (J), the normal impact energy 1/2 m v_n^2 of each steel event at its first touch
 (``ContactHistory.impact_speed``), added when the event opens; ``abrasion`` (J), Archard's
 sliding work on the perforated screen over the friction coefficient, the integral of
-F_n |v_t| dt (``separator.screen_abrasion_power``). Each scores P_b = 1 - exp(-L_b / s) with
-one scale s in J (``outcomes.g2_at_scale``). Neither acts back on the motion.
+F_n |v_t| dt (``separator.screen_abrasion_power``); ``blade_abrasion`` (J), the same integral on
+the steel scrapers with v_t the slip against the moving blade, and ``pinch_abrasion`` (J), the
+screen's plus the blades' sliding work while a sphere touches both at once
+(``separator.blade_abrasion_power``). Each scores P_b = 1 - exp(-L_b / s) with one scale s in J
+(``outcomes.g2_at_scale``). None acts back on the motion.
 
 Shapes: N sphere slots, W walls, B seed bodies (clumps). Pure and jittable; optax-like pieces
 ``init``/``update`` (``WEIBULL``).
@@ -99,6 +102,8 @@ class DamageState:
     last: jnp.ndarray  # (N, W) max_overlap at the last update on steel slots (0 elsewhere), m
     impact: jnp.ndarray  # (N,) J, sum over steel events of the normal impact energy 1/2 m v_n^2 at first touch
     abrasion: jnp.ndarray  # (N,) J, Archard sliding work on the screen, integral of F_n |v_t| dt (friction omitted)
+    blade_abrasion: jnp.ndarray  # (N,) J, the same on the steel scrapers, slip against the moving blade
+    pinch_abrasion: jnp.ndarray  # (N,) J, screen plus blade sliding work while the sphere touches both at once
 
 
 def damage_params(scale=DEFAULT_SCALE, modulus=WEIBULL_MODULUS, dtype=jnp.float32, measure: str = "load_sum") -> DamageParams:
@@ -140,11 +145,13 @@ def init(params: DamageParams, n: int, n_walls: int, dtype=jnp.float32) -> Damag
     """No events yet: ``closed`` (N,) and ``last`` (N, W) zero."""
     del params
     z = jnp.zeros((n,), dtype)
-    return DamageState(closed=z, last=jnp.zeros((n, n_walls), dtype), impact=z, abrasion=z)
+    return DamageState(closed=z, last=jnp.zeros((n, n_walls), dtype), impact=z, abrasion=z, blade_abrasion=z,
+                       pinch_abrasion=z)
 
 
 def update(params: DamageParams, state: DamageState, max_overlap_now, estar, radius, steel_walls,
-           active, impact_speed_now=None, mass=None, abrasion_power=None, dt=None) -> DamageState:
+           active, impact_speed_now=None, mass=None, abrasion_power=None, dt=None, blade_power=None,
+           pinch_power=None) -> DamageState:
     """One step of event bookkeeping.
 
     ``max_overlap_now`` (N, W): ``State.wall_hist.max_overlap`` after the step; ``estar`` (N,)
@@ -159,7 +166,8 @@ def update(params: DamageParams, state: DamageState, max_overlap_now, estar, rad
     contact history's approach speed at first touch (``State.wall_hist.impact_speed``) and
     ``mass`` (N,) the sphere's (the wall law's effective mass); ``abrasion_power`` (N,) W, the
     sphere's F_n |v_t| on the screen this step (``separator.screen_abrasion_power``), adds
-    ``abrasion_power * dt`` for active spheres."""
+    ``abrasion_power * dt`` for active spheres; ``blade_power`` and ``pinch_power`` (N,) W, the
+    same on the scrapers and while pinched (``separator.blade_abrasion_power``), add theirs."""
     steel = _steel_mask(steel_walls, max_overlap_now.shape[1])
     now = jnp.where(active[:, None] & steel[None, :], max_overlap_now, 0.0).astype(state.last.dtype)
     ended = (state.last > 0) & (now <= 0)
@@ -170,10 +178,12 @@ def update(params: DamageParams, state: DamageState, max_overlap_now, estar, rad
         opened = (state.last <= 0) & (now > 0)
         energy = 0.5 * mass[:, None] * jnp.asarray(impact_speed_now, now.dtype) ** 2
         impact = impact + jnp.sum(jnp.where(opened, energy, 0.0), axis=1)
-    abrasion = state.abrasion
-    if abrasion_power is not None:
-        abrasion = abrasion + jnp.where(active, abrasion_power * dt, 0.0).astype(abrasion.dtype)
-    return DamageState(closed=closed, last=now, impact=impact, abrasion=abrasion)
+    def work(total, power):
+        return total if power is None else total + jnp.where(active, power * dt, 0.0).astype(total.dtype)
+
+    return DamageState(closed=closed, last=now, impact=impact, abrasion=work(state.abrasion, abrasion_power),
+                       blade_abrasion=work(state.blade_abrasion, blade_power),
+                       pinch_abrasion=work(state.pinch_abrasion, pinch_power))
 
 
 def sphere_load_sum(params: DamageParams, state: DamageState, max_overlap_now, estar, radius):
@@ -188,11 +198,9 @@ def sphere_load_sum(params: DamageParams, state: DamageState, max_overlap_now, e
 
 def sphere_hazard(params: DamageParams, state: DamageState, max_overlap_now, estar, radius):
     """(N,) H_i of each sphere on the params' measure: sum_k (F_k / F0)^m (peak force), or
-    L_i / s for the energies (``impact``, ``abrasion``)."""
-    if params.measure == IMPACT.key:
-        return state.impact / params.scale
-    if params.measure == ABRASION.key:
-        return state.abrasion / params.scale
+    L_i / s for the energies (every other entry of ``MEASURES``: its ``DamageState`` field)."""
+    if params.measure != PEAK_FORCE.key:
+        return getattr(state, measure_named(params.measure).key) / params.scale
     return sphere_load_sum(params, state, max_overlap_now, estar, radius) * jnp.exp(
         -params.modulus * jnp.log(params.scale))
 
@@ -253,7 +261,17 @@ IMPACT = ScratchMeasure("impact", "impact_J", 1.0, "J", "impact energy", (1e-12,
 #: edges it is dragged over; Archard's law makes the worn volume proportional to load times sliding
 #: distance, and a hazard linear in it is a Poisson process of scratches per unit of that work.
 ABRASION = ScratchMeasure("abrasion", "abrasion_J", 1.0, "J", "screen abrasion (Archard)", (1e-9, 10.0))
-MEASURES = (PEAK_FORCE, IMPACT, ABRASION)
+#: Archard abrasion on the steel scrapers, L = integral of F_n |v_t| dt over the members' blade contacts,
+#: v_t the slip against the moving blade: the coat is scraped by the blade tip that drags or rides over
+#: it, a load the gap B sets directly (the screen measure sees B only through the bed).
+BLADE_ABRASION = ScratchMeasure("blade_abrasion", "blade_abrasion_J", 1.0, "J", "blade abrasion (Archard)",
+                                (1e-9, 10.0))
+#: Archard abrasion while pinched: the screen's and the blades' sliding work of a member while it touches
+#: both at once, the seed caught in the gap between a scraper tip and the screen, which the paper names
+#: as the cause of scratching at small gaps.
+PINCH_ABRASION = ScratchMeasure("pinch_abrasion", "pinch_abrasion_J", 1.0, "J", "pinch abrasion (Archard)",
+                                (1e-12, 10.0))
+MEASURES = (PEAK_FORCE, IMPACT, ABRASION, BLADE_ABRASION, PINCH_ABRASION)
 
 
 def measure_named(key: str) -> ScratchMeasure:

@@ -113,7 +113,7 @@ def outcomes(system, state, soft_width=SOFT_WIDTH, g1_basis: str = "outlet") -> 
 def seed_loads(system, state) -> dict:
     """Per seed clump b (B,): the measures of ``damage.MEASURES`` -- ``load_sum`` sum over its
     members' steel events of F_k^m (N^m, open events at their peak so far), ``impact`` and
-    ``abrasion`` (J) --, ``mass``, ``fed`` (entered the device), ``outlet`` (left by the
+    ``abrasion``, ``blade_abrasion`` and ``pinch_abrasion`` (J) --, ``mass``, ``fed`` (entered the device), ``outlet`` (left by the
     seed outlet) and the plan's draw ``u``. With these G2 follows for any scale F0 without
     re-running (``g2_at_scale``): the loads do not depend on F0, which only scores them.
     Empty arrays without seed clumps."""
@@ -123,7 +123,7 @@ def seed_loads(system, state) -> dict:
     cp = mixture_mod.clumps_params(system)
     if cp is None or cp.count == 0:
         z = jnp.zeros((0,), p.pos.dtype)
-        return {"load_sum": z, "impact": z, "abrasion": z, "mass": z, "fed": z > 0, "outlet": z > 0, "u": z}
+        return {**{m.key: z for m in damage_mod.MEASURES}, "mass": z, "fed": z > 0, "outlet": z > 0, "u": z}
     nb = cp.count
     member = cp.body < nb
     b = jnp.where(member, cp.body, nb)
@@ -132,8 +132,8 @@ def seed_loads(system, state) -> dict:
     seg = lambda v: jax.ops.segment_sum(jnp.where(member, v, 0), b, nb + 1)[:nb]
     fed = seg(((ds.exit > 0) | p.active).astype(jnp.int32)) > 0
     out = seg((ds.exit == OUT_EXIT).astype(jnp.int32)) > 0
-    return {"load_sum": seg(load), "impact": seg(ds.damage.impact), "abrasion": seg(ds.damage.abrasion),
-            "mass": seg(p.mass), "fed": fed, "outlet": out, "u": dp.scratch_u[:nb]}
+    energies = {m.key: seg(getattr(ds.damage, m.key)) for m in damage_mod.MEASURES if m is not damage_mod.PEAK_FORCE}
+    return {"load_sum": seg(load), **energies, "mass": seg(p.mass), "fed": fed, "outlet": out, "u": dp.scratch_u[:nb]}
 
 
 def scratch_probability(load_sum, scale, modulus=damage_mod.WEIBULL_MODULUS):

@@ -1320,16 +1320,26 @@ def scratch_measures_at(out_dir, records, sec: dict | None = None) -> dict | Non
     return out
 
 
+def _count_word(n: int) -> str:
+    """'three', 'five', ...: a count in prose (digits past ten)."""
+    words = ("no", "one", "two", "three", "four", "five", "six", "seven", "eight", "nine", "ten")
+    return words[n] if 0 <= n < len(words) else str(n)
+
+
 def scratch_measure_lines(sm: dict | None) -> list[str]:
     """The report's lines for ``calibration.scratch_measures``."""
     if not sm:
         return []
     p = sm["paper_speed"]
-    lines = ["", "## Scratch rule: three load measures, one scale each, tested on A, B and C", "",
+    n_m = len(sm["measures"])
+    lines = ["", f"## Scratch rule: {_count_word(n_m)} load measures, one scale each, tested on A, B and C", "",
              "Every run under `checks/scratch/` (the adopted model: beta as adopted, production slice, 1 s) records "
-             "three load measures per seed (`damage.MEASURES`): the peak-force Weibull sum of the current rule "
-             "(sum over steel events of F_k^4), the normal impact energy on steel (sum of 1/2 m v_n^2 at first touch) "
-             "and Archard abrasion on the perforated screen (integral of F_n |v_t| dt). Each scores "
+             f"{_count_word(n_m)} load measures per seed (`damage.MEASURES`): the peak-force Weibull sum of the "
+             "current rule (sum over steel events of F_k^4), the normal impact energy on steel (sum of 1/2 m v_n^2 "
+             "at first touch), Archard abrasion on the perforated screen (integral of F_n |v_t| dt), the same on the "
+             "steel scrapers (v_t the slip against the moving blade) and the screen's plus the blades' sliding work "
+             "while a seed sphere touches both at once (pinched in the gap). The table compares them on the runs "
+             "that record all of them. Each scores "
              "P_b = 1 - exp(-L_b / s^k) with one scale s, calibrated at the centre on the plan-mean expected G2 "
              f"(target Table 8's {_fmt(sm['target_pct'])} %). A measure is chosen on one condition, the paired speed "
              f"effect G2(150) - G2(70) at 3 mm, 5 deg, against Table 8's A contrast on G2 {_fmt(p['effect_pct'])} "

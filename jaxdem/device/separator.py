@@ -84,6 +84,7 @@ from ..errors import ConfigError, SimulationError
 from ..materials import MaterialTable, effective_youngs, paper_materials, with_pulp
 from ..neighbours import search_positions
 from ..pytree import pytree_dataclass, replace, static_field
+from ..geometry.walls import wall_contact_frame
 from .geometry import MAX_SPEED_RPM, Design, Dimensions, device_walls, in_chute, make_design, with_design
 
 SEED_KIND, FLESH_KIND = 0, 1
@@ -399,6 +400,38 @@ def screen_abrasion_power(p, screen: ScreenContact) -> jnp.ndarray:
     return screen.force * safe_norm(vt)
 
 
+def blade_abrasion_power(dp: DeviceParams, walls: tuple, p, time, screen: ScreenContact):
+    """(N,) W/mu each: the Archard sliding power F_n |v_t| of each sphere on the steel scrapers
+    (``damage.BLADE_ABRASION``), and its screen power (``screen_abrasion_power``) plus that blade
+    power while it touches the screen and a blade at once (``damage.PINCH_ABRASION``).
+
+    Per steel scraper wall (``dp.scraper_walls`` that are steel; ``geometry.device_walls``) the
+    contact frame at ``time`` (``walls.wall_contact_frame``: distance d, normal n, the blade's
+    velocity v_w at the closest point), the overlap delta = r - d, its elastic Hertz force against
+    steel, and v_t the tangential part of the contact point's slip v + w x ((r - delta)(-n)) - v_w,
+    as ``forces.wall_forces`` takes it. Walls added in wall order. Guarded norms: finite gradients
+    at v_t = 0. Without steel scrapers both are the zero powers (blade) and zero (pinch)."""
+    blades = [k for k in dp.scraper_walls if k in dp.steel_walls]
+    screen_power = screen_abrasion_power(p, screen)
+    if not blades:
+        z = jnp.zeros_like(screen_power)
+        return z, z
+    est = dp.steel_estar[p.material]
+    blade_power = jnp.zeros_like(screen_power)
+    blade_force = jnp.zeros_like(screen_power)
+    for k in blades:
+        d, n, vw = jax.vmap(lambda x, w=walls[k]: wall_contact_frame(w, x, time))(p.pos)
+        overlap = jnp.where(p.active, p.radius - d, 0.0)
+        force = hertz_force(est, p.radius, overlap)
+        arm = (p.radius - jnp.maximum(overlap, 0.0))[:, None]
+        vc = p.vel + jnp.cross(p.angvel, -arm * n) - vw
+        vt = vc - jnp.sum(vc * n, axis=1, keepdims=True) * n
+        blade_power = blade_power + force * safe_norm(vt)
+        blade_force = blade_force + force
+    pinched = (screen.force > 0) & (blade_force > 0)
+    return blade_power, jnp.where(pinched, screen_power + blade_power, 0.0)
+
+
 def groups(system: System, state: State, p):
     """(N,) int32 the piece each sphere leaves with: a seed's clump (N + clump index) or its flesh
     fragment's label (< N, ``bonds.fragment_labels``; a sphere alone labels itself); ids < 2N + 1."""
@@ -508,9 +541,11 @@ def _after(dp: DeviceParams, ds: DeviceState, p, ctx):
                         jnp.argmax(lost).astype(jnp.int32))
     screen = screen_contact(dp, p)
     peak, compression = load_stage(dp, ds, state, p, screen)  # before anything leaves, so the last contact counts
+    blade_power, pinch_power = blade_abrasion_power(dp, system.walls, p, state.time, screen)
     dmg = damage_mod.update(dp.damage, ds.damage, state.wall_hist.max_overlap, dp.steel_estar[p.material], p.radius,
                             dp.steel_walls, p.active, impact_speed_now=state.wall_hist.impact_speed, mass=p.mass,
-                            abrasion_power=screen_abrasion_power(p, screen), dt=system.dt if ctx.advance else 0.0)
+                            abrasion_power=screen_abrasion_power(p, screen), dt=system.dt if ctx.advance else 0.0,
+                            blade_power=blade_power, pinch_power=pinch_power)
     group = groups(system, state, p)
     juice = sieve_stage(dp, p, group) & ~lost
     out = outlet_stage(dp, p, x_fed, group, juice | lost)
