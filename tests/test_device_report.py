@@ -450,3 +450,10 @@ def test_closed_drum3_check_compares_per_area_and_axial_speed_with_the_same_mode
     by = report.validation_section(same, slices, profiles)[0]["axial_speed_by_bin_m_s"]
     np.testing.assert_allclose(by, [0.0, 0.021, 0.09], rtol=1e-12)
     assert "middle third" in "\n".join(report.validation_lines([report.validation_section(same, slices, profiles)[0]]))
+    # the same plans run for 0.5 s, with their own profiles: each drum time reads its own runs' bins
+    snaps = [{"time_s": t, "bins": [{"axial_speed_m_s": x} for x in (0.0, 0.05, 0.0)]} for t in (0.25, 0.5)]
+    profiles.update({f"h{p}": {"config": "drum3-closed", "design": half[p]["design"], "bins": 3, "snapshots": snaps}
+                     for p in range(3)})
+    both = report.validation_section(same + half, slices, profiles)
+    mid = {r["time_s"]: r["axial_speed_middle_m_s"]["drum"][0] for r in both}
+    assert mid[1.0] == pytest.approx(0.021, rel=1e-12) and mid[0.5] == pytest.approx(0.05, rel=1e-12)

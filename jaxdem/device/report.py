@@ -1526,8 +1526,11 @@ def _run_model(r) -> tuple:
 
 
 def _profile_key(config: str, design: dict) -> tuple:
+    """A run's profile: by config, design, plan, model and machine time (a 0.5 s and a 1 s run of
+    one plan are two runs)."""
     return (config, design["speed_rpm"], design["gap_mm"], design["angle_deg"], design["plan"],
-            design.get("flesh_strength_Pa"), design.get("pulp_cohesion"), design.get("pulp_drain_exponent"))
+            design.get("flesh_strength_Pa"), design.get("pulp_cohesion"), design.get("pulp_drain_exponent"),
+            design.get("time_s"))
 
 
 def _bin_speeds(prof: dict, t_end: float) -> list:
