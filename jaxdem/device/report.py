@@ -1610,9 +1610,9 @@ def validation_lines(rows: list[dict]) -> list[str]:
              "time; flesh through the screen per unit perforated area at the end time and the bed's mean axial "
              "speed over its second half, mean (sd, plans); drum minus slice with the Welch se. 'agree': within "
              "2 se, so the slice is not told apart from the drum by its plans' scatter; the se is the size of a "
-             "difference this check could have seen.", "",
-             "| check / slice | design A/B/C | t (s) | quantity | drum mean (sd, plans) | slice mean (sd, plans) "
-             "| drum - slice (se) | verdict |", "|---|---|---|---|---|---|---|---|"]
+             "difference this check could have seen."]
+    header = ["| check / slice | design A/B/C | t (s) | quantity | drum mean (sd, plans) | slice mean (sd, plans) "
+              "| drum - slice (se) | verdict |", "|---|---|---|---|---|---|---|---|"]
 
     def cell(q, nd):
         m, sd, n = q
@@ -1630,6 +1630,7 @@ def validation_lines(rows: list[dict]) -> list[str]:
              ("axial_speed_m_s", "axial speed, whole drum (m/s)", 5),
              ("axial_speed_middle_m_s", "axial speed, the drum's middle third (m/s)", 5))
     for r in rows:
+        lines += ["", *header]  # a table per check: the prose line after each would end a shared one
         head = f"| {r['config']} / {r['slice_config']} | {'/'.join(f'{x:g}' for x in r['design'])} | {r['time_s']:g} | "
         for key, label, nd in names:
             if key in r:
