@@ -386,6 +386,11 @@ def test_scratch_measures_calibrate_each_scale_choose_on_the_speed_pair_and_pred
     assert "Chosen on the speed pair (nearest in points): screen abrasion (Archard)" in md and f"Runs: {len(runs)}." in md
     assert "## Scratch rule: five load measures" in md
     assert damage.measure_named(sm["chosen"]) is damage.ABRASION
+    # the measures every run records: the older runs' three, on which all runs are compared
+    assert report.recorded_measures(older) == damage.MEASURES[:3] and report.recorded_measures(runs) == damage.MEASURES
+    three = calibration.scratch_measures(runs + older, model, report.recorded_measures(runs + older))
+    assert three["runs"] == len(runs + older) and [m["measure"] for m in three["measures"]] == ["load_sum", "impact",
+                                                                                                "abrasion"]
 
 
 def _check_rec(config, plan, juice, speeds, area):

@@ -330,9 +330,9 @@ def paired_speed_effect(runs, scale: float, measure: ScratchMeasure, gap: float 
             "se": float(np.std(eff, ddof=1) / np.sqrt(len(eff))) if len(eff) > 1 else None}
 
 
-def scratch_measures(runs, model: dict) -> dict:
-    """Each scratch measure of ``damage.MEASURES`` calibrated and tested on the same runs (records
-    carrying every measure, the production model ``model``):
+def scratch_measures(runs, model: dict, measures: tuple = MEASURES) -> dict:
+    """Each scratch measure of ``measures`` (default ``damage.MEASURES``) calibrated and tested on
+    the same runs (records carrying every one of them, the production model ``model``):
 
     * its one scale at the centre (``scratch_scale``, Newton on the plan-mean expected G2 towards
       Table 8's centre G2);
@@ -352,14 +352,15 @@ def scratch_measures(runs, model: dict) -> dict:
     from .report import prediction_section
     paper_t = paper_targets()
     paper = paper_speed_effect("G2")
-    keep = [r for r in runs if all(has_measure(r, m) for m in MEASURES)]
+    keep = [r for r in runs if all(has_measure(r, m) for m in measures)]
     centre = centre_runs(keep)
     out = {"target_pct": paper_t["G2"], "paper_speed": paper, "runs": len(keep), "measures": []}
-    for m in MEASURES:
+    for m in measures:
         try:
             c = scratch_scale(centre, paper_t["G2"], measure=m)
         except ConfigError as e:
-            out["measures"].append({"measure": m.key, "label": m.label, "calibration": None, "reason": str(e)})
+            out["measures"].append({"measure": m.key, "label": m.label, "description": m.description,
+                                    "calibration": None, "reason": str(e)})
             continue
         speed = paired_speed_effect(keep, c["value"], m)
         gap = z = None
@@ -368,7 +369,8 @@ def scratch_measures(runs, model: dict) -> dict:
             # the paper's contrast is a mean of 4 pairs: its se is their sd / 2
             se = math.hypot(speed["se"] or 0.0, paper["pairs_sd_pct"] / 2.0)
             z = gap / se if se > 0 else None
-        out["measures"].append({"measure": m.key, "label": m.label, "unit": m.unit, "calibration": c, "speed": speed,
+        out["measures"].append({"measure": m.key, "label": m.label, "description": m.description, "unit": m.unit,
+                                "calibration": c, "speed": speed,
                                 "speed_gap_pct": gap, "speed_gap_se": z,
                                 "prediction": prediction_section(keep, model, c["value"], measure=m, smooth=True)})
     # nearest in points, not in se: a z-score would favour the noisiest measure

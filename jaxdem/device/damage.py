@@ -248,29 +248,35 @@ class ScratchMeasure(NamedTuple):
     unit: str  # of s
     label: str  # in reports
     bracket: tuple  # (lo, hi) of s for its calibration (``calibration.scratch_scale``)
+    description: str = ""  # what L_b adds up, in reports
 
 
 #: Weibull weakest link over the peak Hertz force of each steel event (module docstring): L = sum F_k^m.
-PEAK_FORCE = ScratchMeasure("load_sum", "load_sum_N_m", WEIBULL_MODULUS, "N", "peak force (Weibull m = 4)", (0.05, 50.0))
+PEAK_FORCE = ScratchMeasure("load_sum", "load_sum_N_m", WEIBULL_MODULUS, "N", "peak force (Weibull m = 4)", (0.05, 50.0),
+                            "the peak-force Weibull sum (sum over steel events of F_k^4)")
 #: Cumulative normal impact energy on steel, L = sum_k 1/2 m_i v_n,k^2 (v_n at first touch): damage by
 #: repeated impacts as a hazard linear in the energy delivered (cumulative-energy criterion, cf. the
 #: maize-kernel impact damage model of Chen, Wassgren & Ambrose, Biosystems Eng. 224, 2022).
-IMPACT = ScratchMeasure("impact", "impact_J", 1.0, "J", "impact energy", (1e-12, 1.0))
+IMPACT = ScratchMeasure("impact", "impact_J", 1.0, "J", "impact energy", (1e-12, 1.0),
+                        "the normal impact energy on steel (sum of 1/2 m v_n^2 at first touch)")
 #: Archard abrasion on the perforated screen, L = integral of F_n |v_t| dt over the members' screen
 #: contacts (the sliding work divided by the friction coefficient): the coat is scratched by the hole
 #: edges it is dragged over; Archard's law makes the worn volume proportional to load times sliding
 #: distance, and a hazard linear in it is a Poisson process of scratches per unit of that work.
-ABRASION = ScratchMeasure("abrasion", "abrasion_J", 1.0, "J", "screen abrasion (Archard)", (1e-9, 10.0))
+ABRASION = ScratchMeasure("abrasion", "abrasion_J", 1.0, "J", "screen abrasion (Archard)", (1e-9, 10.0),
+                          "Archard abrasion on the perforated screen (integral of F_n |v_t| dt)")
 #: Archard abrasion on the steel scrapers, L = integral of F_n |v_t| dt over the members' blade contacts,
 #: v_t the slip against the moving blade: the coat is scraped by the blade tip that drags or rides over
 #: it, a load the gap B sets directly (the screen measure sees B only through the bed).
 BLADE_ABRASION = ScratchMeasure("blade_abrasion", "blade_abrasion_J", 1.0, "J", "blade abrasion (Archard)",
-                                (1e-9, 10.0))
+                                (1e-9, 10.0), "Archard abrasion on the steel scrapers (v_t the slip against the "
+                                "moving blade)")
 #: Archard abrasion while pinched: the screen's and the blades' sliding work of a member while it touches
 #: both at once, the seed caught in the gap between a scraper tip and the screen, which the paper names
 #: as the cause of scratching at small gaps.
 PINCH_ABRASION = ScratchMeasure("pinch_abrasion", "pinch_abrasion_J", 1.0, "J", "pinch abrasion (Archard)",
-                                (1e-12, 10.0))
+                                (1e-12, 10.0), "the screen's plus the blades' sliding work while a seed sphere "
+                                "touches both at once (pinched in the gap)")
 MEASURES = (PEAK_FORCE, IMPACT, ABRASION, BLADE_ABRASION, PINCH_ABRASION)
 
 

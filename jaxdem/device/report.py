@@ -708,7 +708,8 @@ def rsm_lines(rs: dict | None, reference: bool = True, note: str | None = None,
 
 
 def markdown(records, figures: dict | None = None, speed_bed: dict | None = None, budget: dict | None = None,
-             drain_model: dict | None = None, scratch: dict | None = None, validation: list | None = None) -> str:
+             drain_model: dict | None = None, scratch: dict | None = None, validation: list | None = None,
+             scratch_reruns: dict | None = None) -> str:
     """The report text; every number comes from ``records``, ``speed_bed`` (``speed_bed_section``),
     ``budget`` (``budget_section``), ``drain_model`` (``drain_model_section``), ``validation``
     (``validation_section``) or the packaged paper tables."""
@@ -782,6 +783,8 @@ def markdown(records, figures: dict | None = None, speed_bed: dict | None = None
         lines += drain_lines(speed_bed.get("drain", []))
     lines += drain_model_lines(drain_model)
     lines += scratch_measure_lines(scratch)
+    lines += scratch_measure_lines(scratch_reruns, reference=False, title=(
+        "## Scratch rule on re-runs: the two scraper measures beside the first three"))
     if sec.get("sensitivity"):
         lines += ["", "## Sensitivity: Table 3's flesh cohesion (JKR surface energy of flesh-flesh and seed-flesh)", "",
                   "| x Table 3 | sigma_c (Pa) | plan | G1 product % | G2 % | same run with Table 3: G1 % | G2 % |",
@@ -1306,17 +1309,31 @@ def figures(records, out_dir) -> dict:
     return made
 
 
-def scratch_measures_at(out_dir, records, sec: dict | None = None) -> dict | None:
-    """``calibration.scratch_measures`` over the runs under ``out_dir``/checks/scratch (every
-    measure recorded) with the records' provisional model; None without such runs or model."""
+def recorded_measures(runs) -> tuple:
+    """The entries of ``damage.MEASURES`` that every run in ``runs`` records (a measure added later
+    is missing from the runs made before it)."""
+    from . import calibration as cal
+    from .damage import MEASURES
+    return tuple(m for m in MEASURES if runs and all(cal.has_measure(r, m) for r in runs))
+
+
+def scratch_measures_at(out_dir, records, sec: dict | None = None, subdir: str = "scratch") -> dict | None:
+    """``calibration.scratch_measures`` over the runs under ``out_dir``/checks/``subdir`` on the
+    measures all of them record (``recorded_measures``), with the records' provisional model; None
+    without such runs or model. ``subdir`` "scratch": the adopted model's campaign (its chosen
+    measure's surface is the optimiser's reference); "scratch5": re-runs of the centre, the speed pair
+    and Table 8's edges that record the two scraper measures too (new chaotic trajectories of the
+    same plans, not copies of the first runs: a changed XLA program rounds differently)."""
     from . import calibration as cal
     sec = sec or sections(records)
-    runs = load(Path(out_dir) / "checks" / "scratch") if (Path(out_dir) / "checks" / "scratch").is_dir() else []
+    where = Path(out_dir) / "checks" / subdir
+    runs = load(where) if where.is_dir() else []
     model = sec["provisional_model"]
     if not runs or model is None:
         return None
-    out = cal.scratch_measures(runs, model)
+    out = cal.scratch_measures(runs, model, recorded_measures(runs))
     out["adopted"] = out.get("chosen") is not None and cal.calibrated_model().scratch_measure == out["chosen"]
+    out["subdir"] = subdir
     return out
 
 
@@ -1326,20 +1343,19 @@ def _count_word(n: int) -> str:
     return words[n] if 0 <= n < len(words) else str(n)
 
 
-def scratch_measure_lines(sm: dict | None) -> list[str]:
-    """The report's lines for ``calibration.scratch_measures``."""
+def scratch_measure_lines(sm: dict | None, title: str | None = None, reference: bool = True) -> list[str]:
+    """The report's lines for ``calibration.scratch_measures`` (``reference`` False: its chosen
+    measure's surface is shown but is not the optimiser's reference, whatever is adopted)."""
     if not sm:
         return []
     p = sm["paper_speed"]
     n_m = len(sm["measures"])
-    lines = ["", f"## Scratch rule: {_count_word(n_m)} load measures, one scale each, tested on A, B and C", "",
-             "Every run under `checks/scratch/` (the adopted model: beta as adopted, production slice, 1 s) records "
-             f"{_count_word(n_m)} load measures per seed (`damage.MEASURES`): the peak-force Weibull sum of the "
-             "current rule (sum over steel events of F_k^4), the normal impact energy on steel (sum of 1/2 m v_n^2 "
-             "at first touch), Archard abrasion on the perforated screen (integral of F_n |v_t| dt), the same on the "
-             "steel scrapers (v_t the slip against the moving blade) and the screen's plus the blades' sliding work "
-             "while a seed sphere touches both at once (pinched in the gap). The table compares them on the runs "
-             "that record all of them. Each scores "
+    where = sm.get("subdir", "scratch")
+    descr = [m.get("description") or m["label"] for m in sm["measures"]]
+    listing = ", ".join(descr[:-1]) + (" and " if len(descr) > 1 else "") + descr[-1]
+    lines = ["", title or f"## Scratch rule: {_count_word(n_m)} load measures, one scale each, tested on A, B and C", "",
+             f"Every run under `checks/{where}/` (the adopted model: beta as adopted, production slice, 1 s) records "
+             f"{_count_word(n_m)} load measures per seed (`damage.MEASURES`): {listing}. Each scores "
              "P_b = 1 - exp(-L_b / s^k) with one scale s, calibrated at the centre on the plan-mean expected G2 "
              f"(target Table 8's {_fmt(sm['target_pct'])} %). A measure is chosen on one condition, the paired speed "
              f"effect G2(150) - G2(70) at 3 mm, 5 deg, against Table 8's A contrast on G2 {_fmt(p['effect_pct'])} "
@@ -1378,11 +1394,20 @@ def scratch_measure_lines(sm: dict | None) -> list[str]:
         lines += ["", f"Chosen on the speed pair (nearest in points): {chosen['label']}, "
                   f"{_fmt(chosen['speed_gap_pct'])} points ({_fmt(chosen['speed_gap_se'])} combined se) from Table 8's "
                   "A contrast. " + ("Adopted (jaxdem/data/calibrated_model.json, `scratch_measure`)." if sm.get("adopted")
-                                    else "Not adopted: the production rule stays the peak-force Weibull sum.")]
-        lines += rsm_lines(sm.get("rsm"), reference=bool(sm.get("adopted")),
-                           note="Not the optimiser's reference: the measure is not adopted.",
+                                    else "Not adopted: the production rule stays "
+                                    f"{_adopted_measure_label()} (jaxdem/data/calibrated_model.json).")]
+        lines += rsm_lines(sm.get("rsm"), reference=bool(sm.get("adopted")) and reference,
+                           note=("Not the optimiser's reference: the measure is not adopted." if reference else
+                                 "Not the optimiser's reference: that is the surface of the campaign under "
+                                 "`checks/scratch/`."),
                            title=f"### The paper's response-surface method with G2 on {chosen['label']}")
     return lines
+
+
+def _adopted_measure_label() -> str:
+    from . import calibration as cal
+    from .damage import measure_named
+    return measure_named(cal.calibrated_model().scratch_measure).label
 
 
 def _paper_effect(sm: dict, key: str):
@@ -1703,10 +1728,12 @@ def write(run_dir, out_dir) -> Path:
     f = scratch_measure_figure(scratch, out_dir)
     if f:
         figs["Scratch measures: the speed effect on G2 and Table 8's edge settings"] = f
+    reruns = scratch_measures_at(out_dir, records, sec, subdir="scratch5")
     validation = validation_at(out_dir)
-    path.write_text(markdown(records, figs, speed_bed, budget, drain_model, scratch, validation))
+    path.write_text(markdown(records, figs, speed_bed, budget, drain_model, scratch, validation, reruns))
     sec["validation_closed"] = strict_json(validation)
     sec["scratch_measures"] = strict_json(scratch) if scratch else None
+    sec["scratch_measures_reruns"] = strict_json(reruns) if reruns else None
     sec["speed_bed"] = speed_bed
     sec["budget"] = budget
     sec["drain_model"] = strict_json(drain_model) if drain_model else None
