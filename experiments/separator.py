@@ -1,7 +1,7 @@
 """Run the seed–flesh separation device.
 
     python -m experiments.separator --speed 110 --gap 3 --angle 5 [--config slice-closed|slice|reduced|full] \
-        [--time 1.0] [--out run.h5] [--json] [--plan 0] [--snapshot-every 0.01] [--float64] \
+        [--time 1.0] [--out run.h5] [--json] [--plan 0 (or --seed 0)] [--snapshot-every 0.01] [--float64] \
         [--flesh-strength PA] [--flesh-shear-strength PA] [--g1-basis product|outlet] [--pulp-cohesion K [--pulp-drain M [--pulp-drain-exponent BETA]]] \
         [--scratch-scale N] [--model calibrated|uncalibrated]
 
@@ -40,7 +40,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--gap", type=float, default=3.0, help="B, scraper-screen gap (mm)")
     ap.add_argument("--angle", type=float, default=5.0, help="C, scraper inclination (deg)")
     ap.add_argument("--time", type=float, default=None, help="machine time (s); default: the config's")
-    ap.add_argument("--plan", type=int, default=0, help="mixture plan (the factory's random draw)")
+    ap.add_argument("--plan", "--seed", dest="plan", type=int, default=0,
+                    help="mixture plan (the factory's random draw); --seed is the same option")
     ap.add_argument("--out", default="run.h5")
     ap.add_argument("--snapshot-every", type=float, default=0.01, help="s between snapshots")
     ap.add_argument("--segment", type=int, default=200, help="steps per jitted segment")

@@ -27,6 +27,7 @@ BAD = [
     (["--snapshot-every", "0"], "--snapshot-every"),
     (["--segment", "0"], "--segment"),
     (["--plan", "-3"], "--plan"),
+    (["--seed", "-3"], "--plan"),
     (["--feed-mass", "-0.1"], "--feed-mass"),
     (["--flesh-strength", "0"], "--flesh-strength"),
     (["--flesh-shear-strength", "-5"], "--flesh-shear-strength"),
@@ -108,3 +109,10 @@ def test_the_calibrated_model_is_the_default_and_an_option_overrides_it():
     assert c.scratch_scale == 2.5 and c.pulp_drain == m.pulp_drain
     c = case_of(build_parser().parse_args(["--model", "uncalibrated"]))
     assert (c.flesh_strength, c.pulp_cohesion, c.pulp_drain, c.scratch_scale) == (None, None, None, None)
+
+
+def test_seed_is_the_plan_option_of_the_contract():
+    """The contract's ``--seed K`` picks mixture plan K, as ``--plan K`` does."""
+    from experiments.separator import build_parser, case_of
+    a, b = build_parser().parse_args(["--seed", "2"]), build_parser().parse_args(["--plan", "2"])
+    assert a.plan == b.plan == 2 and case_of(a) == case_of(b)
