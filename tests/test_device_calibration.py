@@ -161,6 +161,18 @@ def test_scratch_scale_on_an_energy_measure_and_a_record_without_it():
         calibration.scratch_scale([record(0, [1.0, 2.0])], 10.0, measure=ABRASION)
 
 
+def test_scratch_scale_refuses_a_target_above_the_loaded_share():
+    """Two fed seeds of equal mass, one loaded: no scale scratches more than 50 % of the mass, so a
+    55 % target is a ConfigError naming the measure, the 50 % ceiling and the plan; 45 % calibrates."""
+    from jaxdem.device.damage import ABRASION
+    r = record(3, np.full(3, 1.0))
+    r["seed_loads"].update(abrasion_J=[2e-3, 0.0, 0.0], fed=[True, True, False], mass_kg=[1.0, 1.0, 1.0])
+    with pytest.raises(ConfigError, match=r"out of reach on abrasion.* 50 % \(plan 3\)"):
+        calibration.scratch_scale([r], 55.0, measure=ABRASION)
+    res = calibration.scratch_scale([r], 45.0, measure=ABRASION, tol=1e-12)
+    assert res["value"] == pytest.approx(-2e-3 / np.log(1 - 0.9), rel=1e-9)
+
+
 def test_paired_speed_effect_pairs_by_plan_on_the_measure():
     """Plans 0 and 1 at both speed ends (3 mm, 5 deg), plan 2 at 150 only, one run off the line:
     the effect is per plan G2(150) - G2(70) of the expected G2 at the given scale, exactly."""

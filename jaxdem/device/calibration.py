@@ -74,6 +74,15 @@ def _loads(r, measure: ScratchMeasure = PEAK_FORCE):
             "u": jnp.asarray(sl["u"], _F)}, float(sl["modulus"])
 
 
+def _loaded_share(loads: dict, measure: ScratchMeasure, basis: str) -> float:
+    """100 x the mass share of the sample's seeds (``g2_at_scale``'s basis) whose load on
+    ``measure`` is positive: G2's limit as the scale goes to 0."""
+    sample = np.asarray(loads["fed" if basis == "product" else "outlet"], bool)
+    mass = np.where(sample, np.asarray(loads["mass"], float), 0.0)
+    hit = np.asarray(loads[measure.key], float) > 0
+    return float(100.0 * mass[hit].sum() / mass.sum()) if mass.sum() > 0 else 0.0
+
+
 def scratch_scale(runs, target: float, bracket=None, basis: str = "product", tol: float = 1e-6,
                   measure: ScratchMeasure = PEAK_FORCE) -> dict:
     """The scale s (F0 in N for ``PEAK_FORCE``, J for the energies; ``damage.MEASURES``) at which
@@ -85,6 +94,13 @@ def scratch_scale(runs, target: float, bracket=None, basis: str = "product", tol
     bracket = measure.bracket if bracket is None else bracket
     loads = [_loads(r, measure) for r in runs]
     g2 = lambda L, f, m: g2_at_scale(L, f, m, basis, measure)
+    # as s -> 0 every seed with a load is scratched: the G2 no scale can exceed, per plan
+    ceiling = [_loaded_share(L, measure, basis) for L, _ in loads]
+    short = [(r["design"]["plan"], c) for r, c in zip(runs, ceiling) if not c > target]
+    if short:
+        raise ConfigError(f"scratch_scale: target G2 {target:g} % is out of reach on {measure.key}: the fed seed mass "
+                          "with any load on it, the most any scale can scratch, is "
+                          + ", ".join(f"{c:.3g} % (plan {p})" for p, c in short))
     pooled = calibrate.newton(lambda f: jnp.mean(jnp.stack([g2(L, f, m)["G2_smooth"] for L, m in loads])), target,
                               bracket, tol=tol)
     per_plan = [calibrate.newton(lambda f, L=L, m=m: g2(L, f, m)["G2_smooth"], target, bracket, tol=tol).x
