@@ -385,6 +385,10 @@ def test_scratch_measures_calibrate_each_scale_choose_on_the_speed_pair_and_pred
     md = "\n".join(report.scratch_measure_lines(sm))
     assert "Chosen on the speed pair (nearest in points): screen abrasion (Archard)" in md and f"Runs: {len(runs)}." in md
     assert "## Scratch rule: five load measures" in md
+    # one seed per run, every measure loads it: the loaded share is 100 % at each gap run
+    sh = by["pinch_abrasion"]["loaded_share_by_gap"]
+    assert [g["gap_mm"] for g in sh] == [1.0, 3.0, 5.0] and all(g["mean_pct"] == pytest.approx(100.0) for g in sh)
+    assert "| B = 1 mm | B = 3 mm | B = 5 mm |" in md
     assert damage.measure_named(sm["chosen"]) is damage.ABRASION
     # the measures every run records: the older runs' three, on which all runs are compared
     assert report.recorded_measures(older) == damage.MEASURES[:3] and report.recorded_measures(runs) == damage.MEASURES

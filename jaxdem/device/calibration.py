@@ -359,6 +359,8 @@ def scratch_measures(runs, model: dict, measures: tuple = MEASURES) -> dict:
       paper's being its 4 pairs' sd / 2 -- ranking by it would favour the noisiest measure);
     * Table 8's 12 edge points predicted (``report.prediction_section`` with the measure's expected
       G2): RMSE, Spearman rho, the A, B, C, AB contrasts with se from the centre's plan scatter;
+    * the mass share of the fed seeds it loads at all, by gap (``loaded_share_by_gap``: runs, mean,
+      min, max in %), the most any scale can scratch there;
     * for the chosen measure, the paper's RSM on every run that records it (``report.rsm_section``,
       hard G2 on it): a measure added later, recorded by re-runs of only some settings, narrows the
       comparison of measures to those re-runs but not the chosen one's surface.
@@ -372,11 +374,18 @@ def scratch_measures(runs, model: dict, measures: tuple = MEASURES) -> dict:
     centre = centre_runs(keep)
     out = {"target_pct": paper_t["G2"], "paper_speed": paper, "runs": len(keep), "measures": []}
     for m in measures:
+        # the share of fed seed mass that the measure loads at all, by gap: the most any scale can
+        # scratch there (``_loaded_share``)
+        by_gap: dict = {}
+        for r in keep:
+            by_gap.setdefault(float(r["design"]["gap_mm"]), []).append(_loaded_share(_loads(r, m)[0], m, "product"))
+        shares = [{"gap_mm": g, "runs": len(v), "mean_pct": float(np.mean(v)), "min_pct": float(np.min(v)),
+                   "max_pct": float(np.max(v))} for g, v in sorted(by_gap.items())]
         try:
             c = scratch_scale(centre, paper_t["G2"], measure=m)
         except ConfigError as e:
             out["measures"].append({"measure": m.key, "label": m.label, "description": m.description,
-                                    "calibration": None, "reason": str(e)})
+                                    "calibration": None, "reason": str(e), "loaded_share_by_gap": shares})
             continue
         speed = paired_speed_effect(keep, c["value"], m)
         gap = z = None
@@ -386,7 +395,7 @@ def scratch_measures(runs, model: dict, measures: tuple = MEASURES) -> dict:
             se = math.hypot(speed["se"] or 0.0, paper["pairs_sd_pct"] / 2.0)
             z = gap / se if se > 0 else None
         out["measures"].append({"measure": m.key, "label": m.label, "description": m.description, "unit": m.unit,
-                                "calibration": c, "speed": speed,
+                                "calibration": c, "speed": speed, "loaded_share_by_gap": shares,
                                 "speed_gap_pct": gap, "speed_gap_se": z,
                                 "prediction": prediction_section(keep, model, c["value"], measure=m, smooth=True)})
     # nearest in points, not in se: a z-score would favour the noisiest measure

@@ -1389,6 +1389,16 @@ def scratch_measure_lines(sm: dict | None, title: str | None = None, reference: 
         cells = ["n/a (a side has no point)" if e["sim"] is None else
                  f"{_fmt(e['sim'])} ± {_fmt(e['se'])} ({e['verdict']})" for e in pr["effects_G2"]]
         lines.append(f"| {m['label']} | " + " | ".join(cells) + " |")
+    gaps = sorted({g["gap_mm"] for m in sm["measures"] for g in m.get("loaded_share_by_gap") or []})
+    if gaps:
+        lines += ["", "The share of the fed seeds' mass that each measure loads at all (any positive L_b), by gap B, mean "
+                  "(min-max) over the runs at that gap: the most any scale can scratch there.", "",
+                  "| measure | " + " | ".join(f"B = {g:g} mm" for g in gaps) + " |", "|---|" + "---|" * len(gaps)]
+        for m in sm["measures"]:
+            at = {g["gap_mm"]: g for g in m.get("loaded_share_by_gap") or []}
+            lines.append(f"| {m['label']} | " + " | ".join(
+                f"{_fmt(at[g]['mean_pct'])} ({_fmt(at[g]['min_pct'])}-{_fmt(at[g]['max_pct'])}, {at[g]['runs']} runs)"
+                if g in at else "" for g in gaps) + " |")
     chosen = next((m for m in sm["measures"] if m["measure"] == sm.get("chosen")), None)
     if chosen:
         lines += ["", f"Chosen on the speed pair (nearest in points): {chosen['label']}, "
