@@ -39,14 +39,27 @@ PAPER_POINT = {"A": 117.53, "B": 5.0, "C": 10.0}
 
 class RSMSurface:
     """The reference RSM: ``predict(x_coded) -> {response: (n,)}``, ``desirability(x_coded) ->
-    (n,)`` with the reference's goals, ``optimum`` (natural A, B, C), ``source``."""
+    (n,)`` with the reference's goals, ``optimum`` (natural A, B, C), ``source``; ``bootstrap``:
+    the optima (natural, (n_boot, 3)) of the reference file's residual-bootstrap draws
+    (``design.rsm.bootstrap_optimum``), None where the file has none."""
 
     def __init__(self, coefficients: Mapping[str, Mapping[str, float]], goals: Mapping[str, Goal],
-                 optimum: Mapping[str, float], source: str):
+                 optimum: Mapping[str, float], source: str, bootstrap=None):
         self.coefficients = {r: dict(c) for r, c in coefficients.items()}
         self.goals = dict(goals)
         self.optimum = {f: float(optimum[f]) for f in FACTORS}
         self.source = source
+        self.bootstrap = None if bootstrap is None else np.atleast_2d(np.asarray(bootstrap, float))
+
+    def scatter_share(self, x_coded) -> float | None:
+        """The share of the bootstrap draws' optima at least as far (coded) from the reference
+        optimum as ``x_coded`` (3,) is: near 1 inside the optimum's own resampling scatter, near 0
+        outside it; None without draws."""
+        if self.bootstrap is None or not len(self.bootstrap):
+            return None
+        ref = _coded(self.optimum)
+        d = np.linalg.norm(natural_to_coded(self.bootstrap, list(RANGES.values())) - ref, axis=1)
+        return float(np.mean(d >= np.linalg.norm(np.asarray(x_coded, float) - ref)))
 
     def predict(self, x) -> dict:
         x = np.atleast_2d(np.asarray(x, float))
@@ -73,7 +86,8 @@ def load_surface(path: str | Path | None = None) -> RSMSurface:
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise ConfigError(f"reference: cannot read the RSM's coefficients and optimum from {p}: {exc}") from None
     goals, _ = reference_goals(p)
-    return RSMSurface(coefs, goals, optimum, str(p.name))
+    boot = (data.get("bootstrap") or {}).get("optima")
+    return RSMSurface(coefs, goals, optimum, str(p.name), bootstrap=boot)
 
 
 def _coded(d: Mapping[str, float]) -> np.ndarray:
@@ -98,6 +112,8 @@ def compare_run(run: Mapping, surface: RSMSurface, label: str = "") -> dict:
             "distance_coded": float(np.linalg.norm(x_f - x_r)),
             "distance_coded_start": float(np.linalg.norm(x_s - x_r)),
             "distance_coded_paper": float(np.linalg.norm(x_f - x_p)),
+            # how the final's distance compares with the reference optimum's own resampling scatter
+            "reference_scatter_share": surface.scatter_share(x_f),
             "rsm_at_start": at(0), "rsm_at_final": at(1), "rsm_at_reference": at(2),
             "surrogate_final": {k: float(final[k]) for k in ("G1", "G2", "desirability")},
             "iterates": len(traj), "cost": dict(run["cost"]),
@@ -141,6 +157,8 @@ def compare_runs(runs: Mapping[str, Mapping], surface: RSMSurface, hard_at=None)
     added at each final design and at the reference with their D (:func:`hard_desirability`)."""
     out = {"reference": surface.optimum, "reference_source": surface.source,
            "reference_desirability": float(surface.desirability(_coded(surface.optimum))[0]),
+           "reference_bootstrap_draws": None if surface.bootstrap is None else int(len(surface.bootstrap)),
+           "paper_scatter_share": surface.scatter_share(_coded(PAPER_POINT)),
            "runs": {k: compare_run(r, surface, k) for k, r in sorted(runs.items())}}
     if hard_at is not None:
         out["hard_at_reference"] = hard_desirability(hard_at(surface.optimum), surface)
@@ -242,6 +260,14 @@ def markdown(summary: dict) -> str:
                      f"{sf['G1']:.2f}, {sf['G2']:.2f}, {sf['desirability']:.3f} | "
                      f"{rf['G1']:.2f}, {rf['G2']:.2f}, {rf['desirability']:.3f} | {hard} | {r['iterates']} | "
                      f"{c.get('stop', 'n/a')} | {fre} | {c['wall_s']:.0f} |")
+    if surface_draws := summary.get("reference_bootstrap_draws"):
+        lines += ["", f"The RSM optimum's own scatter: {surface_draws} residual-bootstrap draws of its surfaces "
+                      "(rsm_optimum.json's `bootstrap`); the share of the draws' optima at least as far from it as "
+                      "each final (a large share: the final lies inside the scatter of the campaign's own optimum), "
+                      f"and the paper's 117.53/5/10 ({summary['paper_scatter_share']:.0%}):", "",
+                  "| run | coded distance to the RSM optimum | draws at least as far |", "|---|---|---|"]
+        for k, r in summary["runs"].items():
+            lines.append(f"| {k} | {r['distance_coded']:.2f} | {r['reference_scatter_share']:.0%} |")
     for key, where in (("final_minus_reference", "the RSM optimum"), ("final_minus_paper", "the paper's 117.53/5/10")):
         for k, r in summary["runs"].items():
             fm = r.get(key) or {}
@@ -276,6 +302,10 @@ def figure(summary: dict, surface: RSMSurface, path: str | Path, grid: int = 81)
             t = np.array(r["trajectory_coded"])
             ax.plot(t[:, 0], t[:, j], "-o", ms=3, color=f"C{(i + 1) % 10}", label=k)
             ax.plot(t[-1, 0], t[-1, j], "s", ms=7, color=f"C{(i + 1) % 10}", mec="k")
+        if surface.bootstrap is not None:
+            bc = natural_to_coded(surface.bootstrap, list(RANGES.values()))
+            ax.plot(bc[:, 0], bc[:, j], ".", ms=4, color="0.3", alpha=0.5, zorder=3, clip_on=False,
+                    label=f"RSM optimum, {len(bc)} bootstrap draws")
         ax.plot(ref[0], ref[j], "*", ms=14, color="w", mec="k", label="RSM optimum")
         p = _coded(PAPER_POINT)
         ax.plot(p[0], p[j], "P", ms=10, color="r", mec="k", label="paper 117.53/5/10")

@@ -41,7 +41,7 @@ import argparse
 import csv
 import json
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from itertools import combinations
 from typing import Sequence
 
@@ -52,7 +52,7 @@ from .doe import natural_to_coded, parse_ranges
 
 __all__ = [
     "Transform", "get_transform", "boxcox_choice", "quadratic_terms", "term_matrix",
-    "RSMModel", "fit_rsm", "reduce_model", "load_design_csv", "main",
+    "RSMModel", "fit_rsm", "reduce_model", "bootstrap_optimum", "bootstrap_summary", "load_design_csv", "main",
 ]
 
 # ---------------------------------------------------------------- transforms
@@ -311,6 +311,100 @@ def fit_rsm(coded, y, factors: Sequence[str], terms: Sequence[str] | None = None
     return RSMModel(factors, terms, tr, b, np.sqrt(np.diag(XtXi) * mse), anova,
                     r2=1 - sse / sst, adj_r2=1 - mse / (sst / (n - 1)), pred_r2=1 - press / sst,
                     residuals=e, leverage=h, mse=mse, info=info)
+
+
+def bootstrap_optimum(models, coded, goals, bounds, names: Sequence[str], n_boot: int = 200, seed: int = 0,
+                      grid: int = 21, starts: int = 10) -> dict:
+    """How far the desirability optimum of fitted surfaces moves when the campaign is re-run:
+    a residual bootstrap (Davison & Hinkley 1997, *Bootstrap Methods and their Application*,
+    Algorithm 6.3) of every response's surface at once.
+
+    models: response -> ``RSMModel`` fitted on the same runs ``coded`` (n, k), in the same
+    order; goals: response -> ``desirability.Goal`` (held fixed: only the surfaces move);
+    bounds: k natural (low, high). Per draw b = 1..n_boot, with the modified residuals
+    r_i = e_i / sqrt(1 - h_ii) of each model centred on their mean, one set of run indices
+    i*_1..i*_n drawn with replacement (shared by the responses, which keeps their correlation
+    over runs), y*_i = yhat_i + r_{i*_i} (on the model's transformed scale), the same terms
+    refitted by OLS and ``desirability.optimize`` run on the refitted surfaces.
+
+    Returns {"n_boot", "seed", "optima": (n_boot, k) natural, "desirability": (n_boot,), "base":
+    the optimum of ``models`` themselves (``optimize``'s dict), "distance": (n_boot,) coded
+    Euclidean distance of each draw's optimum from the base optimum}. A run with h_ii = 1 (a
+    setting the fit passes through exactly) gets residual 0. ``n_boot`` must be >= 1."""
+    from .desirability import optimize
+    if int(n_boot) < 1:
+        raise ValueError(f"n_boot: {n_boot} must be >= 1")
+    keys = list(goals)
+    x = np.atleast_2d(np.asarray(coded, dtype=float))
+    bounds = [tuple(map(float, b)) for b in bounds]
+    to_coded = lambda xn: natural_to_coded(np.atleast_2d(xn), bounds)
+
+    def surfaces(ms):
+        return {r: (lambda m: (lambda xn: m.predict(to_coded(xn))))(ms[r]) for r in keys}
+
+    base = optimize(surfaces(models), goals, bounds, names=names, grid=grid, starts=starts)
+    X = {r: term_matrix(x, models[r].factors, models[r].terms) for r in keys}
+    fitted = {r: X[r] @ models[r].coef for r in keys}
+    resid = {}
+    for r in keys:
+        m = models[r]
+        if len(m.residuals) != len(x):
+            raise ValueError(f"models[{r!r}]: fitted on {len(m.residuals)} runs, coded has {len(x)}")
+        lev = np.clip(m.leverage, 0.0, 1.0)
+        mod = np.where(lev < 1 - 1e-12, m.residuals / np.sqrt(np.where(lev < 1 - 1e-12, 1.0 - lev, 1.0)), 0.0)
+        resid[r] = mod - mod.mean()
+    rng = np.random.default_rng(seed)
+    n = len(x)
+    optima, D = np.empty((int(n_boot), len(bounds))), np.empty(int(n_boot))
+    for b in range(int(n_boot)):
+        idx = rng.integers(0, n, n)
+        ms = {}
+        for r in keys:
+            ystar = fitted[r] + resid[r][idx]
+            coef = np.linalg.lstsq(X[r], ystar, rcond=None)[0]
+            ms[r] = replace(models[r], coef=coef)
+        o = optimize(surfaces(ms), goals, bounds, names=names, grid=grid, starts=starts)
+        optima[b] = [o[f] for f in names]
+        D[b] = o["desirability"]
+    base_c = to_coded(np.array([[base[f] for f in names]]))[0]
+    dist = np.linalg.norm(to_coded(optima) - base_c, axis=1)
+    return {"n_boot": int(n_boot), "seed": int(seed), "optima": optima, "desirability": D, "base": base,
+            "distance": dist}
+
+
+def bootstrap_summary(bo: dict, bounds, names: Sequence[str], points: dict | None = None) -> dict:
+    """Plain-JSON summary of ``bootstrap_optimum``'s result ``bo``: per factor the base optimum,
+    the draws' median and 5-95 % range and the share of draws at each bound (within 1e-6 coded);
+    the draws' coded distance from the base optimum (median, 90 % quantile) and their
+    desirability on their own surfaces; for each named natural design in ``points`` its coded
+    distance from the base optimum and the share of draws at least that far from it (a design
+    with a large share lies inside the optimum's own resampling scatter); and the draws
+    themselves (``optima``, natural, n_boot x k)."""
+    bounds = [tuple(map(float, b)) for b in bounds]
+    opt = np.asarray(bo["optima"], float)
+    coded = natural_to_coded(opt, bounds)
+    base = np.array([bo["base"][f] for f in names], float)
+    base_c = natural_to_coded(base[None, :], bounds)[0]
+    dist = np.asarray(bo["distance"], float)
+    q = lambda v, a: float(np.quantile(v, a))
+    factors = {}
+    for j, f in enumerate(names):
+        factors[f] = {"base": float(base[j]), "median": q(opt[:, j], 0.5), "p05": q(opt[:, j], 0.05),
+                      "p95": q(opt[:, j], 0.95), "at_low": float(np.mean(coded[:, j] <= -1 + 1e-6)),
+                      "at_high": float(np.mean(coded[:, j] >= 1 - 1e-6))}
+    out = {"n_boot": int(bo["n_boot"]), "seed": int(bo["seed"]),
+           "method": "residual bootstrap of every surface at once (shared run indices, leverage-adjusted "
+                     "residuals), goals held fixed (design.rsm.bootstrap_optimum)",
+           "factors": factors,
+           "distance": {"median": q(dist, 0.5), "p90": q(dist, 0.9)},
+           "desirability": {"base": float(bo["base"]["desirability"]), "median": q(bo["desirability"], 0.5),
+                            "p05": q(bo["desirability"], 0.05), "p95": q(bo["desirability"], 0.95)},
+           "points": {}, "optima": [[float(v) for v in row] for row in opt]}
+    for name, xn in (points or {}).items():
+        d = float(np.linalg.norm(natural_to_coded(np.asarray(xn, float)[None, :], bounds)[0] - base_c))
+        out["points"][name] = {"design": [float(v) for v in xn], "distance": d,
+                               "share_as_far": float(np.mean(dist >= d))}
+    return out
 
 
 def reduce_model(coded, y, factors: Sequence[str], transform="none", alpha: float = 0.05,

@@ -113,3 +113,27 @@ def test_verdict_on_constructed_full_runs():
     assert "expected G2" in "\n".join(C.verdict_lines(C.verdict(s3), s3))
     text = "\n".join(C.verdict_lines(v, summary))
     assert "26 full runs" in text and "a: full-run D" in text
+
+
+def test_scatter_share_counts_draws_at_least_as_far():
+    """Draws at coded distances 0, 0.5, 1 and 2 from the reference (along A): a design 0.75 away
+    has half of them at least as far, one 2 away a quarter, one 2.5 away none."""
+    ref = {"A": 110.0, "B": 3.0, "C": 5.0}
+    half = 40.0  # r/min per coded unit of A
+    draws = [[110.0 + d * half, 3.0, 5.0] for d in (0.0, 0.5, 1.0, -2.0)]
+    s = C.RSMSurface({}, {}, ref, "test", bootstrap=draws)
+    assert s.scatter_share(np.array([0.75, 0.0, 0.0])) == 0.5
+    assert s.scatter_share(np.array([0.0, 2.0, 0.0])) == 0.25
+    assert s.scatter_share(np.array([0.0, 0.0, 2.5])) == 0.0
+    assert C.RSMSurface({}, {}, ref, "test").scatter_share(np.zeros(3)) is None
+
+
+def test_load_surface_reads_the_bootstrap_draws(tmp_path):
+    data = json.loads(op.REFERENCE_PATH.read_text())
+    data["bootstrap"] = {"optima": [[84.0, 5.0, 0.0], [150.0, 1.0, 10.0]]}
+    p = tmp_path / "r.json"
+    p.write_text(json.dumps(data))
+    s = C.load_surface(p)
+    assert s.bootstrap.shape == (2, 3)
+    far = s.scatter_share(C._coded({"A": 150.0, "B": 1.0, "C": 10.0}))
+    assert far == 0.5

@@ -249,3 +249,87 @@ def test_cli_bad_input_exits_nonzero(tmp_path):
     _mutate(p, 4, "C", "x1")
     out = subprocess.run(CLI + [str(p)] + ARGS, capture_output=True, text=True, cwd=ROOT)
     assert out.returncode != 0 and "row 4, column 'C'" in out.stderr
+
+
+# ---------------------------------------------------------------- bootstrap of the optimum
+_BF = ["A", "B"]
+_BB = [(-1.0, 1.0), (-1.0, 1.0)]
+
+
+def _boot_design():
+    g = np.linspace(-1, 1, 3)
+    return np.array([[a, b] for a in g for b in g for _ in range(3)])  # 3^2 factorial, 3 replicates
+
+
+def _boot_truth(x):
+    # minimum where 4 (a - 0.2) + 0.5 b = 0 and 6 (b + 0.1) + 0.5 a = 0
+    return 5 + 2 * (x[:, 0] - 0.2) ** 2 + 3 * (x[:, 1] + 0.1) ** 2 + 0.5 * x[:, 0] * x[:, 1]
+
+
+def test_bootstrap_optimum_noise_free_is_the_fit_and_the_analytic_minimum():
+    from design.rsm import bootstrap_optimum
+    x = _boot_design()
+    m = fit_rsm(x, _boot_truth(x), _BF)
+    goals = {"y": Goal("min", 0.0, 20.0)}
+    bo = bootstrap_optimum({"y": m}, x, goals, _BB, _BF, n_boot=5, seed=0, grid=11, starts=2)
+    a, b = np.linalg.solve([[4.0, 0.5], [0.5, 6.0]], [0.8, -0.6])
+    assert abs(bo["base"]["A"] - a) < 1e-4 and abs(bo["base"]["B"] - b) < 1e-4
+    # zero residuals: every draw refits the same surface
+    assert np.max(bo["distance"]) < 1e-6
+    assert bo["optima"].shape == (5, 2) and bo["desirability"].shape == (5,)
+
+
+def test_bootstrap_optimum_spread_matches_fresh_campaigns():
+    """The bootstrap's spread of the optimum, averaged over 4 campaigns, is within 30 % of the
+    spread over 80 campaigns re-run with fresh noise (sigma 0.5): a bootstrap that did not
+    resample (spread 0) or doubled the residuals (spread x2) fails."""
+    from design.rsm import bootstrap_optimum
+    x = _boot_design()
+    goals = {"y": Goal("min", 0.0, 20.0)}
+    rng = np.random.default_rng(1)
+    fresh = []
+    for _ in range(80):
+        m = fit_rsm(x, _boot_truth(x) + rng.normal(0, 0.5, len(x)), _BF)
+        o = optimize({"y": lambda xn, m=m: m.predict(xn)}, goals, _BB, names=_BF, grid=11, starts=2)
+        fresh.append([o["A"], o["B"]])
+    sd_fresh = np.std(fresh, axis=0)
+    sds = []
+    for s in range(4):
+        m = fit_rsm(x, _boot_truth(x) + rng.normal(0, 0.5, len(x)), _BF)
+        bo = bootstrap_optimum({"y": m}, x, goals, _BB, _BF, n_boot=60, seed=s, grid=11, starts=2)
+        sds.append(np.std(bo["optima"], axis=0))
+    ratio = np.mean(sds, axis=0) / sd_fresh
+    assert np.all((ratio > 0.7) & (ratio < 1.3)), ratio
+
+
+def test_bootstrap_optimum_seeded_and_checked():
+    from design.rsm import bootstrap_optimum
+    x = _boot_design()
+    y = _boot_truth(x) + np.random.default_rng(3).normal(0, 0.5, len(x))
+    m = fit_rsm(x, y, _BF)
+    goals = {"y": Goal("min", 0.0, 20.0)}
+    one = bootstrap_optimum({"y": m}, x, goals, _BB, _BF, n_boot=4, seed=7, grid=7, starts=1)
+    two = bootstrap_optimum({"y": m}, x, goals, _BB, _BF, n_boot=4, seed=7, grid=7, starts=1)
+    np.testing.assert_array_equal(one["optima"], two["optima"])
+    with pytest.raises(ValueError, match="n_boot"):
+        bootstrap_optimum({"y": m}, x, goals, _BB, _BF, n_boot=0)
+    with pytest.raises(ValueError, match="runs"):
+        bootstrap_optimum({"y": m}, x[:-1], goals, _BB, _BF, n_boot=1)
+
+
+def test_bootstrap_summary_quantiles_bounds_and_points():
+    from design.rsm import bootstrap_summary
+    bounds = [(0.0, 10.0), (1.0, 5.0)]
+    opt = np.array([[0.0, 5.0], [5.0, 5.0], [10.0, 3.0], [5.0, 1.0]])
+    base = {"A": 5.0, "B": 5.0, "desirability": 0.8}
+    dist = np.linalg.norm(np.array([[-1, 1], [0, 1], [1, 0], [0, -1]]) - np.array([0, 1]), axis=1)
+    bo = {"n_boot": 4, "seed": 0, "optima": opt, "desirability": np.array([0.7, 0.8, 0.9, 1.0]),
+          "base": base, "distance": dist}
+    s = bootstrap_summary(bo, bounds, ["A", "B"], {"corner": [10.0, 1.0]})
+    assert s["factors"]["A"]["at_low"] == 0.25 and s["factors"]["A"]["at_high"] == 0.25
+    assert s["factors"]["B"]["at_high"] == 0.5 and s["factors"]["B"]["at_low"] == 0.25
+    assert s["factors"]["A"]["median"] == 5.0 and s["desirability"]["median"] == pytest.approx(0.85)
+    # (10, 1) is (1, -1) coded, sqrt(5) from the base (0, 1); no draw is that far
+    assert s["points"]["corner"]["distance"] == pytest.approx(np.sqrt(5.0))
+    assert s["points"]["corner"]["share_as_far"] == 0.0
+    json.dumps(s, allow_nan=False)

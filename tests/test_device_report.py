@@ -466,3 +466,18 @@ def test_closed_drum3_check_compares_per_area_and_axial_speed_with_the_same_mode
     both = report.validation_section(same + half, slices, profiles)
     mid = {r["time_s"]: r["axial_speed_middle_m_s"]["drum"][0] for r in both}
     assert mid[1.0] == pytest.approx(0.021, rel=1e-12) and mid[0.5] == pytest.approx(0.05, rel=1e-12)
+
+
+def test_bootstrap_lines_state_the_summary():
+    from design.rsm import bootstrap_summary
+    bo = {"n_boot": 4, "seed": 0, "optima": np.array([[70.0, 5.0, 0.0], [90.0, 5.0, 0.0], [110.0, 1.0, 10.0],
+                                                       [90.0, 5.0, 0.0]]),
+          "desirability": np.array([0.7, 0.8, 0.9, 1.0]), "base": {"A": 90.0, "B": 5.0, "C": 0.0, "desirability": 0.8},
+          "distance": np.array([0.5, 0.0, np.sqrt(0.25 + 4 + 4), 0.0])}
+    s = bootstrap_summary(bo, [(70.0, 150.0), (1.0, 5.0), (0.0, 10.0)], ["A", "B", "C"],
+                          {"paper": [117.53, 5.0, 10.0]})
+    text = "\n".join(report.bootstrap_lines(s))
+    assert "4 residual-bootstrap draws" in text
+    assert "| B (mm) | 5.00 | 5.00 | 1.60 to 5.00 | 25% | 75% |" in text
+    assert "The paper's optimum 117.53/5.00/10.00 is 2.115 coded units away; 25% of the draws" in text
+    assert report.bootstrap_lines(None) == []

@@ -346,7 +346,7 @@ def paired_speed_effect(runs, scale: float, measure: ScratchMeasure, gap: float 
             "se": float(np.std(eff, ddof=1) / np.sqrt(len(eff))) if len(eff) > 1 else None}
 
 
-def scratch_measures(runs, model: dict, measures: tuple = MEASURES) -> dict:
+def scratch_measures(runs, model: dict, measures: tuple = MEASURES, bootstrap: int = 0) -> dict:
     """Each scratch measure of ``measures`` (default ``damage.MEASURES``) calibrated and tested on
     the same runs (records carrying every one of them, the production model ``model``):
 
@@ -363,7 +363,8 @@ def scratch_measures(runs, model: dict, measures: tuple = MEASURES) -> dict:
       min, max in %), the most any scale can scratch there;
     * for the chosen measure, the paper's RSM on every run that records it (``report.rsm_section``,
       hard G2 on it): a measure added later, recorded by re-runs of only some settings, narrows the
-      comparison of measures to those re-runs but not the chosen one's surface.
+      comparison of measures to those re-runs but not the chosen one's surface; ``bootstrap`` > 0
+      adds that many residual-bootstrap draws of its optimum (``rsm_section``).
 
     The expected G2 (``g2_at_scale``'s smooth value) is the model's G2 without the draw noise of
     the hard count (E[hard] = expected, exactly): the same quantity at a smaller variance."""
@@ -406,5 +407,6 @@ def scratch_measures(runs, model: dict, measures: tuple = MEASURES) -> dict:
         from .report import rsm_section
         c = next(x for x in out["measures"] if x["measure"] == out["chosen"])["calibration"]
         chosen = measure_named(out["chosen"])
-        out["rsm"] = rsm_section([r for r in runs if has_measure(r, chosen)], model, c["value"], measure=chosen)
+        out["rsm"] = rsm_section([r for r in runs if has_measure(r, chosen)], model, c["value"], measure=chosen,
+                                 bootstrap=bootstrap)
     return out

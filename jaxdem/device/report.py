@@ -312,7 +312,7 @@ def _at_model(records, model: dict):
     return [r for r in records if _production(r) and _model(r) == key]
 
 
-def rsm_section(records, model: dict | None, scale: float | None, measure=None) -> dict | None:
+def rsm_section(records, model: dict | None, scale: float | None, measure=None, bootstrap: int = 0) -> dict | None:
     """The paper's response-surface method on jaxdem's own runs: every run of the model at
     Table 8's 13 settings (each plan a run; the centre's plans are its replicates), a full
     quadratic in coded A, B, C for G1 (product basis) and for G2 (rescored at F0 = ``scale``;
@@ -322,7 +322,10 @@ def rsm_section(records, model: dict | None, scale: float | None, measure=None) 
     highest value jaxdem's runs gave -- the paper's own rule (Eq. 5, Table 8's observed bounds)
     applied to jaxdem's table. None until all 13 settings have a run with G1 and G2 and there
     are more runs than the 10 coefficients. ``measure``: G2 on that scratch measure
-    (``damage.MEASURES``, ``scale`` in its unit; default the peak-force Weibull, F0 in N)."""
+    (``damage.MEASURES``, ``scale`` in its unit; default the peak-force Weibull, F0 in N).
+    ``bootstrap`` > 0: that many residual-bootstrap draws of both surfaces
+    (``design.rsm.bootstrap_optimum``, seed 0, the goals held) and their optima's spread under
+    ``bootstrap`` (``design.rsm.bootstrap_summary``; the paper's optimum as a named point)."""
     if model is None or scale is None:
         return None
     from design.desirability import Goal, optimize
@@ -388,7 +391,12 @@ def rsm_section(records, model: dict | None, scale: float | None, measure=None) 
                    "coefficients": {t: v["estimate"] for t, v in m.coefficients().items()},
                    "p": {t: v["p"] for t, v in m.coefficients().items()},
                    "goal": {"low": goals[k].low, "high": goals[k].high}}
-    return dict(out, fitted=True, table=runs, models=fits,
+    boot = None
+    if bootstrap:
+        from design.rsm import bootstrap_optimum, bootstrap_summary
+        bo = bootstrap_optimum(models, x, goals, rng, list(FACTORS), n_boot=bootstrap, seed=0)
+        boot = bootstrap_summary(bo, rng, list(FACTORS), {"paper": [paper[f] for f in FACTORS]})
+    return dict(out, fitted=True, table=runs, models=fits, bootstrap=boot,
                 optimum={**{f: opt[f] for f in FACTORS}, "G1": opt["G1"], "G2": opt["G2"],
                          "desirability": opt["desirability"]},
                 paper_optimum={f: paper[f] for f in FACTORS}, checks=checks,
@@ -649,6 +657,29 @@ def _checks_table(checks: list[dict]) -> list[str]:
     return lines
 
 
+def bootstrap_lines(bs: dict | None) -> list[str]:
+    """How far the surface's optimum moves under re-sampling (``rsm_section``'s ``bootstrap``)."""
+    if not bs:
+        return []
+    units = {"A": "r/min", "B": "mm", "C": "deg"}
+    lines = ["", f"How far this optimum moves if the campaign were run again: {bs['n_boot']} residual-bootstrap draws "
+                 "of both surfaces at once (each run's leverage-adjusted residual resampled, the same runs for G1 "
+                 "and G2; the goals held), each draw's desirability optimum.", "",
+             "| factor | optimum | median of the draws | 5-95 % of the draws | draws at the lower bound | at the upper bound |",
+             "|---|---|---|---|---|---|"]
+    for f, v in bs["factors"].items():
+        lines.append(f"| {f} ({units.get(f, '')}) | {_fmt(v['base'])} | {_fmt(v['median'])} | {_fmt(v['p05'])} to "
+                     f"{_fmt(v['p95'])} | {v['at_low']:.0%} | {v['at_high']:.0%} |")
+    d, dd = bs["distance"], bs["desirability"]
+    lines += ["", f"The draws' optima lie a median {_fmt(d['median'], 3)} coded units from this optimum (90 % within "
+                  f"{_fmt(d['p90'], 3)}); their desirability on their own surfaces {_fmt(dd['median'], 3)} "
+                  f"({_fmt(dd['p05'], 3)} to {_fmt(dd['p95'], 3)}), this surface's {_fmt(dd['base'], 3)}."]
+    for name, pt in bs.get("points", {}).items():
+        lines.append(f"The {name}'s optimum {'/'.join(_fmt(v) for v in pt['design'])} is {_fmt(pt['distance'], 3)} "
+                     f"coded units away; {pt['share_as_far']:.0%} of the draws are at least as far.")
+    return lines
+
+
 def rsm_lines(rs: dict | None, reference: bool = True, note: str | None = None,
               title: str = "## The paper's response-surface method on jaxdem's runs") -> list[str]:
     """The report's response-surface section from ``rsm_section``'s data; ``reference``: this
@@ -690,6 +721,7 @@ def rsm_lines(rs: dict | None, reference: bool = True, note: str | None = None,
                                     note or "The fixed-depth model's surface: the adopted model is the drainage "
                                     "extension's, whose surface (section \"Extension: drainage ...\") is the "
                                     "optimiser's reference.")]
+    lines += bootstrap_lines(rs.get("bootstrap"))
     if rs.get("checks"):
         lines += ["", "Runs away from Table 8's settings, against this surface's prediction and the paper's prototype:"]
         lines += _checks_table(rs["checks"])
@@ -1317,13 +1349,19 @@ def recorded_measures(runs) -> tuple:
     return tuple(m for m in MEASURES if runs and all(cal.has_measure(r, m) for r in runs))
 
 
-def scratch_measures_at(out_dir, records, sec: dict | None = None, subdir: str = "scratch") -> dict | None:
+#: residual-bootstrap draws of the reference surface (``rsm_section``): about 15 s on this machine
+REFERENCE_BOOTSTRAP = 200
+
+
+def scratch_measures_at(out_dir, records, sec: dict | None = None, subdir: str = "scratch",
+                        bootstrap: int = 0) -> dict | None:
     """``calibration.scratch_measures`` over the runs under ``out_dir``/checks/``subdir`` on the
     measures all of them record (``recorded_measures``), with the records' provisional model; None
     without such runs or model. ``subdir`` "scratch": the adopted model's campaign (its chosen
     measure's surface is the optimiser's reference); "scratch5": re-runs of the centre, the speed pair
     and Table 8's edges that record the two scraper measures too (new chaotic trajectories of the
-    same plans, not copies of the first runs: a changed XLA program rounds differently)."""
+    same plans, not copies of the first runs: a changed XLA program rounds differently).
+    ``bootstrap``: draws of the chosen measure's surface (``rsm_section``)."""
     from . import calibration as cal
     sec = sec or sections(records)
     where = Path(out_dir) / "checks" / subdir
@@ -1331,7 +1369,7 @@ def scratch_measures_at(out_dir, records, sec: dict | None = None, subdir: str =
     model = sec["provisional_model"]
     if not runs or model is None:
         return None
-    out = cal.scratch_measures(runs, model, recorded_measures(runs))
+    out = cal.scratch_measures(runs, model, recorded_measures(runs), bootstrap=bootstrap)
     out["adopted"] = out.get("chosen") is not None and cal.calibrated_model().scratch_measure == out["chosen"]
     out["subdir"] = subdir
     return out
@@ -1734,7 +1772,7 @@ def write(run_dir, out_dir) -> Path:
     f = drain_model_figure(drain_model, out_dir)
     if f:
         figs["Drainage extension: beta calibrated on the speed effect, Table 8 predicted"] = f
-    scratch = scratch_measures_at(out_dir, records, sec)
+    scratch = scratch_measures_at(out_dir, records, sec, bootstrap=REFERENCE_BOOTSTRAP)
     f = scratch_measure_figure(scratch, out_dir)
     if f:
         figs["Scratch measures: the speed effect on G2 and Table 8's edge settings"] = f
@@ -1772,6 +1810,7 @@ def write(run_dir, out_dir) -> Path:
             doc = {"optimum": {f: rs["optimum"][f] for f in "ABC"}, "source": source,
                    **{k: rs[k] for k in ("runs", "centre_runs", "measure", "scale", "scale_N", "models", "paper_optimum",
                                          "cost")},
-                   "predicted": {k: rs["optimum"][k] for k in ("G1", "G2", "desirability")}}
+                   "predicted": {k: rs["optimum"][k] for k in ("G1", "G2", "desirability")},
+                   **({"bootstrap": rs["bootstrap"]} if rs.get("bootstrap") else {})}
             (Path(out_dir) / name).write_text(json.dumps(doc, indent=1, allow_nan=False))
     return path
