@@ -22,12 +22,18 @@ members are padded to the widest list (sentinel slots, zero history: no pair is 
 tested against the members' own sequential runs) and the segment is re-run from its start;
 ``engine.check`` (non-finite values, escaped particles) raises naming the member.
 
-Cost under ``vmap``: a ``lax.cond`` runs both branches, so each step rebuilds the neighbour list
-and evaluates every compaction level of the pair stage: a batch does more work per member than
-the same runs one after another (not measured yet); it is meant for many devices (GPUs, hosts).
+Cost under ``vmap``. A ``lax.cond`` whose predicate differs between members would become a
+select that runs both branches for every member at every step (a neighbour-list rebuild every
+step). The engine's branches decide on ``jaxdem.members``' shared predicates instead: the list
+rebuild, the history remap and the feed's cell census run when some member needs them, each member
+keeping its own values otherwise, and the pair stage takes the largest buffer any member needs
+(its levels agree bit for bit). So every member's run is its own, and the extra work of a batch
+is a branch taken for all when one member needs it. Measured by ``experiments/bench_batch.py``
+(``experiments/results/bench/batch_*.json``).
 """
 from __future__ import annotations
 
+import functools
 from typing import Callable, Sequence
 
 import jax
@@ -85,6 +91,7 @@ def devices_for(size: int, devices: Sequence | None = None) -> list:
     return devices[:d]
 
 
+@functools.lru_cache(maxsize=64)  # one program per (segment, step, mesh): a later drive() reuses it
 def _sharded_segment(n: int, step_fn: Callable, mesh: Mesh):
     spec = PartitionSpec("batch")
 
@@ -107,15 +114,12 @@ def drive(systems: System, states: State, n_steps: int, segment: int = 200, step
     size = int(states.step.shape[0])
     mesh = Mesh(np.array(devices_for(size, devices)), ("batch",))
     members_sys = unstack(systems, size)
-    compiled: dict = {}
     done = 0
     while done < n_steps:
         n = min(segment, n_steps - done)
         for attempt in range(max_retries + 1):
-            key = (n, int(states.nbrs.idx.shape[-1]), int(states.nbrs.cell_list_capacity))
-            if key not in compiled:
-                compiled[key] = _sharded_segment(n, step_fn, mesh)
-            new = compiled[key](systems, states)
+            # jit retraces on a new list width or cell capacity (shapes and static fields)
+            new = _sharded_segment(n, step_fn, mesh)(systems, states)
             overflow = (np.asarray(new.error) & errors.NEIGHBOUR_OVERFLOW) != 0
             if not overflow.any():
                 break

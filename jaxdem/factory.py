@@ -47,6 +47,7 @@ from .bonds import BondParams, BondState, make_bonds
 from .clumps import ClumpParams, ClumpState, activate, make_clumps, random_quaternions
 from .errors import ConfigError
 from .materials import MaterialTable
+from .members import any_member
 from .pytree import pytree_dataclass, replace, static_field
 from .state import Particles, make_particles
 
@@ -413,8 +414,10 @@ def _free_cell_insert(ip: InsertParams, ist: InsertState, p: Particles, time, wa
     c = jnp.where(valid, cand, 0)
     due = jnp.cumprod((valid & (ip.due[c] <= time)).astype(jnp.int32)).astype(bool)
     # the (S, N) cell census only while a body is due (the feed lasts a fraction of the run)
-    clear = jax.lax.cond(due[0], lambda: _clear(ip.cells, ip.cell_clearance, p, time, walls, period),
-                         lambda: jnp.zeros((n_c,), bool))
+    none = jnp.zeros((n_c,), bool)
+    clear = jax.lax.cond(any_member(due[0]),
+                         lambda: jnp.where(due[0], _clear(ip.cells, ip.cell_clearance, p, time, walls, period), none),
+                         lambda: none)
     start = jnp.mod(ist.next, n_c)
     order = jnp.mod(start + jnp.arange(n_c), n_c)
     rank = jnp.cumsum(clear[order].astype(jnp.int32))

@@ -21,6 +21,7 @@ import jax.numpy as jnp
 from .contact.base import ContactHistory, ContactInput, safe_norm
 from .geometry.walls import wall_contact_frame
 from .materials import effective_shear, effective_youngs
+from .members import max_member
 from .neighbours import row_prefix_counts
 from .state import Particles
 
@@ -207,7 +208,9 @@ def pair_forces(law, p: Particles, materials, idx, hist: ContactHistory, exclude
     if len(branches) == 1:
         force, torque, new_hist = branches[0](None)
     else:
-        which = jnp.sum(count > jnp.asarray(caps, count.dtype))
+        # in a vmapped batch every member takes the largest buffer any member needs (jaxdem.members):
+        # the branches agree bit for bit (tested), and one branch runs instead of all of them
+        which = max_member(jnp.sum(count > jnp.asarray(caps, count.dtype)))
         force, torque, new_hist = jax.lax.switch(which, branches, None)
     n_contacts = jnp.sum(new_hist.touching > 0)
     return force, torque, new_hist, n_contacts

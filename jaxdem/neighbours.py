@@ -32,6 +32,8 @@ import numpy as np
 from jax import lax
 from jax_md import partition, space
 
+from .members import any_member, select
+
 
 @dataclasses.dataclass(frozen=True)
 class NeighbourSpec:
@@ -255,7 +257,11 @@ def _update_dense(spec: NeighbourSpec, position, nbrs, **kwargs):
 
     moved = jax.vmap(lambda a, b: space.square_distance(displacement(a, b)))(position, nbrs.reference_position)
     moved = jnp.where(position[:, axis] < park_from, moved, 0.0)
-    return lax.cond(jnp.any(moved > threshold_sq), rebuild, lambda _: nbrs, (position, nbrs.error))
+    need = jnp.any(moved > threshold_sq)
+    # in a vmapped batch the rebuild runs when some member needs it, each member keeping its own list
+    # otherwise (jaxdem.members); on one run the select takes the rebuilt list
+    return lax.cond(any_member(need), lambda a: select(need, rebuild(a), nbrs), lambda _: nbrs,
+                    (position, nbrs.error))
 
 
 def cell_occupancy(spec: NeighbourSpec, pos, active, lo, park):

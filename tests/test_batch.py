@@ -104,3 +104,20 @@ def test_two_devices_shard_the_batch_and_match_the_members_own_runs(tmp_path):
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
     out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=900)
     assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr[-3000:]
+
+
+def test_a_second_drive_compiles_nothing():
+    """``drive`` called again with the same batch reuses the compiled segments: neither the program
+    cache nor the jitted program's trace cache gains an entry (each call used to build and compile
+    its own program; this case's lists grow during the call, each width one trace)."""
+    built = [member(*c) for c in CASES]
+    systems, states = batch.stack([sy for sy, _ in built]), batch.stack([st for _, st in built])
+    first = batch.drive(systems, states, 40, segment=20)
+    before = batch._sharded_segment.cache_info()
+    fn = batch._sharded_segment(20, jaxdem.step, jax.sharding.Mesh(np.array(batch.devices_for(2)), ("batch",)))
+    traced = fn._cache_size()
+    again = batch.drive(systems, states, 40, segment=20)
+    after = batch._sharded_segment.cache_info()
+    assert after.misses == before.misses and after.hits >= before.hits + 2
+    assert fn._cache_size() == traced
+    np.testing.assert_array_equal(np.asarray(first.particles.pos), np.asarray(again.particles.pos))

@@ -181,7 +181,8 @@ def test_static_friction_survives_rebuilds():
 @pytest.mark.slow  # 68 s; the overflow test stays
 def test_compacted_buffer_ladder_gives_the_full_evaluation():
     """Every branch of the pair stage's buffer ladder (smallest buffer that holds the candidates,
-    fallback to all slots) gives the all-slots result: forces, torques, history to 1e-12."""
+    fallback to all slots) gives the all-slots result bit for bit: forces, torques, history (a
+    vmapped batch takes the largest level any member needs, ``jaxdem.members.max_member``)."""
     from jaxdem.forces import pair_forces
     from jaxdem.pytree import replace
     rng = np.random.default_rng(4)
@@ -205,7 +206,7 @@ def test_compacted_buffer_ladder_gives_the_full_evaluation():
     for levels in ((0.01,), (count / n * 1.001, 4.0), (count / n * 0.5, count / n * 2.0)):
         out = run(levels)
         for a, b in zip(jax.tree_util.tree_leaves(full), jax.tree_util.tree_leaves(out)):
-            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=0, atol=1e-12)
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
 @pytest.mark.parametrize("n,k,density", [(1, 1, 1.0), (70, 5, 0.3), (3494, 39, 0.01), (200, 64, 0.9), (129, 3, 0.0)])
