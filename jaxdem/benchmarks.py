@@ -6,7 +6,8 @@ rewritten from its JSON file; text outside the markers is left alone (``render``
 ``device_slice_*.json`` files in the same folder are earlier runs of the same command, kept for
 comparison and listed below it with their file name); ``drum`` (every ``drum_*.json``, written by
 ``experiments.bench_drum --peer``, with the time per particle-step across N); ``gradient`` (every
-``gradient_*.json``, written by ``experiments.bench_gradient``). CLI: ``python -m experiments.bench_report``.
+``gradient_*.json``, written by ``experiments.bench_gradient``); ``batch`` (every ``batch_*.json``,
+written by ``experiments.bench_batch``). CLI: ``python -m experiments.bench_report``.
 """
 from __future__ import annotations
 
@@ -145,9 +146,30 @@ def gradient_section(files: dict) -> str:
     return "\n".join(lines)
 
 
+def batch_section(files: dict) -> str:
+    """A vmapped batch against the same runs in turn, one row per ``batch_*.json``
+    (``experiments.bench_batch``): particle-steps/s both ways, their ratio, the largest position
+    difference between a member's batched and own run, and the file's note."""
+    lines = ["Case: `experiments/bench_batch.py` (the drum of bench_drum, settled once, then each member turning at its "
+             "own speed); the batch is `jaxdem.batch.drive` on one device, the same runs in turn `jaxdem.run`, both "
+             "timed after a first, compiling call.", "",
+             "    python -m experiments.bench_batch --n 5000 --steps 1000 --out experiments/results/bench/batch_5000.json",
+             "", "| file | N | members (r/min) | steps | cores | in turn (particle-steps/s) | batch (particle-steps/s) | "
+             "batch / in turn | largest position difference (m) |", "|---|---|---|---|---|---|---|---|---|"]
+    notes = []
+    for name, d in files.items():
+        lines.append(f"| {name} | {d['N']} | {d['members']} ({', '.join(f'{r:g}' for r in d['rpm'])}) | {d['steps']} | "
+                     f"{d.get('affinity', 'n/a')} | {_g(d['sequential']['particle_steps_per_s'])} | "
+                     f"{_g(d['batch']['particle_steps_per_s'])} | {d['batch_over_sequential']:.2f} | "
+                     f"{_g(d['max_position_difference_m'])} |")
+        if d.get("note"):
+            notes.append(f"{name}: {d['note']}")
+    return "\n".join(lines + ([""] + notes if notes else []))
+
+
 # name: (main file, renderer of it and its ``<stem>_*.json`` siblings) or (glob, renderer of all matches)
 SECTIONS = {"device": ("device_slice.json", device_section), "drum": ("drum_*.json", drum_section),
-            "gradient": ("gradient_*.json", gradient_section)}
+            "gradient": ("gradient_*.json", gradient_section), "batch": ("batch_*.json", batch_section)}
 
 
 def render(doc: str, bench: Path, append: bool = True) -> str:

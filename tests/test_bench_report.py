@@ -97,3 +97,13 @@ def test_gradient_rows_give_cost_memory_and_agreement(tmp_path):
     assert "| forward mode (3 tangents) | 6.00 | 3.00 | 20 | 0 |  |" in out
     assert "| checkpointed reverse | 16.00 | 8.00 | 1e+03 | 0.1 | 0.1 |" in out  # 0.5 / 5
     assert "plain reverse" not in out  # not in the JSON: no row
+
+
+def test_batch_rows_give_both_speeds_and_their_ratio():
+    from jaxdem.benchmarks import batch_section
+    d = {"N": 5000, "members": 2, "rpm": [90.0, 130.0], "steps": 1000, "affinity": 2,
+         "sequential": {"particle_steps_per_s": 4.0e5}, "batch": {"particle_steps_per_s": 3.0e5},
+         "batch_over_sequential": 0.75, "max_position_difference_m": 2e-7, "note": "idle machine"}
+    out = batch_section({"batch_5000.json": d})
+    assert "| batch_5000.json | 5000 | 2 (90, 130) | 1000 | 2 | 4e+05 | 3e+05 | 0.75 | 2e-07 |" in out
+    assert "batch_5000.json: idle machine" in out
