@@ -30,30 +30,25 @@ from jax.custom_batching import custom_vmap
 __all__ = ["any_member", "max_member", "select"]
 
 
-@custom_vmap
-def any_member(pred):
-    """() bool -> () bool: ``pred`` on one run; under ``vmap``, whether any member's is true
-    (unbatched)."""
-    return pred
+def _shared(reduce, doc: str):
+    """The identity on one run; under ``vmap``, ``reduce`` over the batch axis, unbatched."""
+    @custom_vmap
+    def shared(x):
+        return x
+
+    @shared.def_vmap
+    def _rule(axis_size, in_batched, x):
+        (batched,) = in_batched
+        return (reduce(x) if batched else x), False
+
+    shared.__doc__ = doc
+    return shared
 
 
-@any_member.def_vmap
-def _any_rule(axis_size, in_batched, pred):
-    (batched,) = in_batched
-    return (jnp.any(pred) if batched else pred), False
-
-
-@custom_vmap
-def max_member(index):
-    """() int -> () int: ``index`` on one run; under ``vmap``, the largest over the members
-    (unbatched)."""
-    return index
-
-
-@max_member.def_vmap
-def _max_rule(axis_size, in_batched, index):
-    (batched,) = in_batched
-    return (jnp.max(index) if batched else index), False
+any_member = _shared(jnp.any, "() bool -> () bool: ``pred`` on one run; under ``vmap``, whether any member's "
+                              "is true (unbatched).")
+max_member = _shared(jnp.max, "() int -> () int: ``index`` on one run; under ``vmap``, the largest over the "
+                              "members (unbatched).")
 
 
 def select(pred, on_true, on_false):
