@@ -103,8 +103,10 @@ Forward mode (``mode="forward"``): ``jax.jacfwd`` of the K-mean responses in the
 coordinates (3 tangents carried with the primal, nothing stored for a backward pass). Reverse
 mode (``mode="reverse"``): ``jax.value_and_grad`` through ``engine.rollout(checkpoint=True)``
 with ``segment`` steps per checkpoint (default the divisor of H nearest sqrt(H)). The K windows
-run one after the other (``lax.map``), which keeps the engine's ``lax.cond`` branches (a
-``vmap`` would turn them into selects that run the neighbour rebuild at every step).
+run one after the other (``lax.map``), each window with its own list-rebuild schedule. A ``vmap``
+keeps the engine's branches too (``jaxdem.members``), but rebuilds every window's list whenever one
+window needs it: on one CPU that is up to K times the rebuilds for no gain in parallel work;
+on a GPU the batched windows would be the better choice (not measured: none was lent).
 ``grad_cost`` is the measured ratio of one value-and-gradient call to one value call
 (:meth:`DeviceWindow.measure`).
 
