@@ -45,7 +45,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     import numpy as np
     from functools import partial
-    from jaxdem.device.window import (SIGN_OUTCOMES, hard_outcomes, replicate_reliability, sieving_rate_check, sign_agreement, tracking,
+    from jaxdem.device.window import (SIGN_OUTCOMES, factor_profiles, hard_outcomes, replicate_reliability, sieving_rate_check, sign_agreement, tracking,
                                       window_length_check)
     d = Path(args.dir)
     recs = [json.loads(p.read_text()) for p in sorted(d.glob("production_A*.json"))]
@@ -211,6 +211,15 @@ def main(argv=None) -> int:
             ve = [fac["G2_expected"]["verdict"] for fac in sa["factors"].values() if "G2_expected" in fac]
             if ve:
                 L += ["", "Expected-G2 verdicts: " + ", ".join(f"{v} {ve.count(v)}" for v in sorted(set(ve))) + "."]
+            prof = factor_profiles(partial(hard_outcomes, surface=args.full_runs), tuple(centre["design"]))
+            L += ["", "What the central differences sit on: the full runs along each factor through the centre, the "
+                      "others held (mean over plans, se = sd / sqrt(plans)).", "",
+                  "| factor | design A/B/C | plans | G1 % (se) | G2 % (se) | G2 expected % (se) |", "|---|---|---|---|---|---|"]
+            for f, rows in prof.items():
+                for r in rows:
+                    cell = lambda q: "n/a" if q not in r else f"{_f(r[q])} ({_f(r[q + '_se'])})"
+                    L.append(f"| {f} | {'/'.join(f'{v:g}' for v in r['design'])} | {r['plans']} | {cell('G1')} | "
+                             f"{cell('G2')} | {cell('G2_expected')} |")
         if centre.get("cost"):
             c = centre["cost"]
             mem = c.get("memory", {})

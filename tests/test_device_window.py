@@ -632,3 +632,27 @@ def test_window_length_check_orders_by_the_mean_rate_and_not_by_one_bursty_windo
     assert r5["share_below_tenth"] == pytest.approx(0.9, abs=0.03)
     assert r5["rho_n_windows"]["48"]["median"] < r5["rho_n_windows"]["1"]["median"]
     assert out["hard_G1"] == pytest.approx(sorted(10.0 - ks, reverse=True))
+
+
+def test_factor_profiles_walk_each_factor_through_the_centre():
+    """A constructed hard_at with runs at some levels only: each factor's rows are the levels that
+    have runs, the other factors held at the centre, with the plans' mean and sd / sqrt(n)."""
+    from jaxdem.device.window import factor_profiles
+    from jaxdem.errors import ConfigError
+    have = {(70.0, 3.0, 5.0): [10.0, 12.0], (110.0, 3.0, 5.0): [5.0, 6.0, 7.0], (110.0, 3.0, 7.0): [4.0]}
+
+    def hard_at(d):
+        v = have.get(tuple(d))
+        if v is None:
+            raise ConfigError(f"design: no full run at {d}")
+        a = np.array(v)
+        return {"n": len(a), "G1_mean": float(a.mean()), "G1_sd": float(a.std(ddof=1)) if len(a) > 1 else None,
+                "G2_mean": 1.0, "G2_sd": None}
+
+    prof = factor_profiles(hard_at)
+    assert [r["design"] for r in prof["A"]] == [[70.0, 3.0, 5.0], [110.0, 3.0, 5.0]]
+    assert [r["design"] for r in prof["B"]] == [[110.0, 3.0, 5.0]]
+    assert [r["design"] for r in prof["C"]] == [[110.0, 3.0, 5.0], [110.0, 3.0, 7.0]]
+    a70 = prof["A"][0]
+    assert a70["plans"] == 2 and a70["G1"] == 11.0 and a70["G1_se"] == pytest.approx(np.sqrt(2.0) / np.sqrt(2.0))
+    assert prof["C"][1]["G1_se"] is None and "G2_expected" not in a70

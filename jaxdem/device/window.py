@@ -1263,6 +1263,37 @@ def sieving_rate_check(results, runs, scale: float | None = None, measure=damage
 
 
 #: Issue 12 section 3: the full-run central-difference steps (r/min, mm, deg).
+#: the full runs' designs along each factor through the centre (the sign check's and Table 8's levels)
+PROFILE_LEVELS = {"A": (70.0, 100.0, 110.0, 120.0, 150.0), "B": (1.0, 2.5, 3.0, 3.5, 5.0), "C": (0.0, 3.0, 5.0, 7.0, 10.0)}
+
+
+def factor_profiles(hard_at=hard_outcomes, centre=(110.0, 3.0, 5.0), levels=PROFILE_LEVELS) -> dict:
+    """The full runs' G1, G2 (and G2_expected where recorded) along each factor through ``centre``,
+    the others held: {factor: [{"design", "plans", q: mean, q + "_se": sd / sqrt(plans) (None with
+    one plan)}]} over the ``levels`` that have runs (``hard_at(design)``; a design without runs is
+    left out). What the sign check's central differences sit on: whether the response is monotone
+    between the FD points and Table 8's ends."""
+    out = {}
+    for j, f in enumerate(levels):
+        rows = []
+        for v in levels[f]:
+            d = [float(c) for c in centre]
+            d[j] = float(v)
+            try:
+                h = hard_at(d)
+            except ConfigError:
+                continue
+            row = {"design": d, "plans": int(h["n"])}
+            for q in SIGN_OUTCOMES:
+                if f"{q}_mean" in h:
+                    sd = h.get(f"{q}_sd")
+                    row[q] = h[f"{q}_mean"]
+                    row[q + "_se"] = None if sd is None else float(sd / np.sqrt(h["n"]))
+            rows.append(row)
+        out[f] = rows
+    return out
+
+
 SIGN_STEPS = (10.0, 0.5, 2.0)
 
 
