@@ -37,7 +37,7 @@ from .contact import ContactHistory, ContactLaw, hertz_mindlin, jkr_break_separa
 from .errors import ConfigError, SimulationError
 from .forces import pair_forces, wall_forces
 from .materials import MaterialTable, effective_youngs, rayleigh_time_step
-from .members import any_member, select
+from .members import any_member
 from .neighbours import NeighbourSpec, cell_occupancy, remap_history, search_positions
 from .pytree import pytree_dataclass, replace, static_field
 from .state import Particles
@@ -230,8 +230,9 @@ def update_neighbours(system: System, state: State, p: Particles):
     # moved skin / 2); comparing them costs N x 3 per step where comparing the lists cost N x K,
     # and a rebuild that left the list as it was remaps the history onto itself (identity)
     rebuilt = jnp.any(nbrs.reference_position != state.nbrs.reference_position)
-    hist = lax.cond(any_member(rebuilt), lambda h: select(rebuilt, remap_history(state.nbrs.idx, nbrs.idx, h), h),
-                    lambda h: h, state.pair_hist)
+    # in a batch, a member whose list was kept remaps onto the same list: the identity (jaxdem.members)
+    hist = lax.cond(any_member(rebuilt), lambda h: remap_history(state.nbrs.idx, nbrs.idx, h), lambda h: h,
+                    state.pair_hist)
     return nbrs, hist
 
 

@@ -32,7 +32,7 @@ import numpy as np
 from jax import lax
 from jax_md import partition, space
 
-from .members import any_member, select
+from .members import any_member, taken
 
 
 @dataclasses.dataclass(frozen=True)
@@ -259,8 +259,8 @@ def _update_dense(spec: NeighbourSpec, position, nbrs, **kwargs):
     moved = jnp.where(position[:, axis] < park_from, moved, 0.0)
     need = jnp.any(moved > threshold_sq)
     # in a vmapped batch the rebuild runs when some member needs it, each member keeping its own list
-    # otherwise (jaxdem.members); on one run the select takes the rebuilt list
-    return lax.cond(any_member(need), lambda a: select(need, rebuild(a), nbrs), lambda _: nbrs,
+    # otherwise (jaxdem.members); on one run the branch's list is the rebuilt one
+    return lax.cond(any_member(need), lambda a: taken(need, rebuild(a), nbrs), lambda _: nbrs,
                     (position, nbrs.error))
 
 

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from jaxdem.members import any_member, max_member, select
+from jaxdem.members import any_member, max_member, taken
 
 
 def _conds(jaxpr) -> int:
@@ -33,7 +33,7 @@ def _conds(jaxpr) -> int:
 
 def _f(x):
     need = x > 1.0
-    y = lax.cond(any_member(need), lambda x: select(need, jnp.sin(x), x), lambda x: x, x)
+    y = lax.cond(any_member(need), lambda x: jnp.where(need, jnp.sin(x), x), lambda x: x, x)
     level = max_member((x > 2.0).astype(jnp.int32))
     return lax.switch(level, [lambda y: 2.0 * y, lambda y: 2.0 * y + 0.0 * y ** 2], y)
 
@@ -76,3 +76,16 @@ def test_the_vmapped_engine_step_keeps_its_branches():
     states = batch.stack([st for _, st in built])
     jx = jax.make_jaxpr(jax.vmap(jaxdem.step))(systems, states)
     assert _conds(jx.jaxpr) >= 2
+
+
+def test_taken_is_new_on_one_run_and_each_members_own_under_vmap():
+    new, old = jnp.array([1, 2]), jnp.array([7, 8])
+    np.testing.assert_array_equal(np.asarray(taken(jnp.array(True), new, old)), [1, 2])
+    need = jnp.array([True, False])
+    out = jax.vmap(lambda p, a, b: lax.cond(any_member(p), lambda: taken(p, a + 10, b), lambda: b))(
+        need, jnp.stack([new, new]), jnp.stack([old, old]))
+    np.testing.assert_array_equal(np.asarray(out), [[11, 12], [7, 8]])
+    # gradients of what the kept values decide pass, batched or not (the kept leaves themselves are stopped)
+    g = lambda x, p: jnp.sum(jnp.where(taken(p, x > 0.5, x > 2.0), x ** 2, 0.0))
+    x = jnp.array([[1.0, 3.0], [1.0, 3.0]])
+    np.testing.assert_allclose(np.asarray(jax.vmap(jax.grad(g))(x, need)), [[2.0, 6.0], [0.0, 6.0]])
