@@ -234,7 +234,7 @@ def verdict_lines(v: dict, summary: dict) -> list[str]:
     if v["cost_max"] is not None and v["rsm_runs"]:
         out.append(f"Cost: each optimiser run {v['cost_max']:.2f} full-run equivalents at most "
                    f"({v['cost_total']:.2f} for all {len(v['runs'])}), against {v['rsm_runs']} full runs for the RSM "
-                   "surface; the confirmation runs at each final (3 plans) are not counted in either.")
+                   "surface; the confirmation runs at each final (its plans in the table) are not counted in either.")
     return out
 
 
