@@ -344,7 +344,7 @@ def bootstrap_optimum(models, coded, goals, bounds, names: Sequence[str], n_boot
 
     base = optimize(surfaces(models), goals, bounds, names=names, grid=grid, starts=starts)
     X = {r: term_matrix(x, models[r].factors, models[r].terms) for r in keys}
-    fitted = {r: X[r] @ models[r].coef for r in keys}
+    fitted = {r: models[r].predict(x, scale="transformed") for r in keys}
     resid = {}
     for r in keys:
         m = models[r]

@@ -414,10 +414,9 @@ def _free_cell_insert(ip: InsertParams, ist: InsertState, p: Particles, time, wa
     c = jnp.where(valid, cand, 0)
     due = jnp.cumprod((valid & (ip.due[c] <= time)).astype(jnp.int32)).astype(bool)
     # the (S, N) cell census only while a body is due (the feed lasts a fraction of the run)
-    none = jnp.zeros((n_c,), bool)
-    clear = jax.lax.cond(any_member(due[0]),
-                         lambda: jnp.where(due[0], _clear(ip.cells, ip.cell_clearance, p, time, walls, period), none),
-                         lambda: none)
+    # in a batch a member with nothing due gets the census too, unread: its ``ok`` below is all false
+    clear = jax.lax.cond(any_member(due[0]), lambda: _clear(ip.cells, ip.cell_clearance, p, time, walls, period),
+                         lambda: jnp.zeros((n_c,), bool))
     start = jnp.mod(ist.next, n_c)
     order = jnp.mod(start + jnp.arange(n_c), n_c)
     rank = jnp.cumsum(clear[order].astype(jnp.int32))
