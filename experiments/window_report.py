@@ -5,7 +5,8 @@
 
 Reads ``anchor.json``, every ``production_*.json`` (``experiments.window_production``) and the
 centre's extra warm-ups ``signs_A110_B3_C5_seed*.json`` (the same command with ``--seed S
---horizons 50 --fd-step 0 --out ...``, pooled into the AD side of the sign agreement) in
+--horizons 50 --fd-step 0 --out ...``, pooled into the AD side of the sign agreement) and
+the re-warmed-state records ``relaxation/relaxation_*.json`` (``experiments.window_relaxation``) in
 ``--dir`` and writes ``production_report.md`` (every number generated from those files, via
 ``jaxdem.device.window.tracking``) and ``production_summary.json``.
 """
@@ -34,6 +35,56 @@ def _args(args) -> str:
     return ((f" --dir {args.dir}" if args.dir != DEFAULT_DIR else "")
             + (f" --runs {args.runs}" if args.runs != DEFAULT_RUNS else "")
             + (f" --full-runs {args.full_runs}" if args.full_runs else ""))
+
+
+def _relaxation_lines(d: Path, design, sa) -> dict:
+    """The section on re-warmed states (``experiments.window_relaxation`` records in
+    ``d/relaxation`` at ``design``, grouped by re-warm length and moves; ``window.relaxation_summary``
+    against the sign check ``sa``)."""
+    from jaxdem.device.window import relaxation_summary
+    recs = [json.loads(p.read_text()) for p in sorted((d / "relaxation").glob("relaxation_*.json"))]
+    recs = [r for r in recs if r["design"] == list(design)]
+    groups: dict = {}
+    for r in recs:
+        groups.setdefault((r["rewarm_steps"], r["moves"]), []).append(r)
+    lines, summaries = [], []
+    for (w, moves), rs in sorted(groups.items()):
+        # only the factors every warm-up of the group has (a campaign resumes factor by factor)
+        common = set.intersection(*(set(r["factors"]) for r in rs))
+        rs = [{**r, "factors": {f: v for f, v in r["factors"].items() if f in common}} for r in rs]
+        s = relaxation_summary(rs, sa)
+        summaries.append(s)
+        if not s["factors"]:
+            continue
+        lines += ["", "### Re-warmed states: the bed's share of the design's effect", "",
+                  f"`python -m experiments.window_relaxation --seed S` (S = {', '.join(str(v) for v in s['seeds'])}; "
+                  f"records in `relaxation/`): from each warm-up's snapshots, the states are re-warmed m times "
+                  f"{w} steps ({1e3 * w * s['dt_s']:.1f} ms each) at the centre +- the sign check's step, one factor "
+                  "at a time, and the anchored surrogate is evaluated after each; fd is the central difference per "
+                  "coded unit, mean over the "
+                  f"{s['records']} warm-up(s), se {'from their spread' if s['records'] > 1 else 'by the delta method'}. "
+                  "m = 0 is the window's direct effect on the same states (what the AD gradient sees); later m "
+                  "carry the design's effect on the bed. G2 is judged against the full runs' expected G2.", "",
+                  "Each cell: fd per coded unit (se) and the verdict against the full runs' central difference "
+                  "(2 se on both sides; ln k against minus G1's, a faster sieving rate lowering G1; ln hbar, the "
+                  "seeds' mean hazard rate, against G2's).", "",
+                  "| factor | m | re-warm (ms) | G1 | ln k | G2 | ln hbar |", "|---|---|---|---|---|---|---|"]
+        last = {}
+        qs = ("G1", "ln_k", "G2", "ln_hbar")
+        cell = lambda r, q: ("n/a" if q not in r else
+                             f"{_g(r[q])} ({_g(r[q + '_se'])}): {r.get(q + '_verdict', 'no full runs')}")
+        for f, rows in s["factors"].items():
+            for r in rows:
+                lines.append(f"| {f} | {r['move']} | {1e3 * r['rewarm_s']:.1f} | "
+                             + " | ".join(cell(r, q) for q in qs) + " |")
+            last[f] = (rows[0], rows[-1])
+        count = lambda k: [v[k].get(f"{q}_verdict") for v in last.values() for q in qs
+                           if v[k].get(f"{q}_verdict")]
+        v0, v1 = count(0), count(1)
+        tally = lambda vs: ", ".join(f"{v} {vs.count(v)}" for v in sorted(set(vs))) or "none"
+        lines += ["", f"Verdicts at m = 0: {tally(v0)}; after {s['moves']} re-warms "
+                  f"({1e3 * s['moves'] * w * s['dt_s']:.0f} ms): {tally(v1)}."]
+    return {"lines": lines, "summaries": summaries}
 
 
 def main(argv=None) -> int:
@@ -154,6 +205,7 @@ def main(argv=None) -> int:
               "gradient or not, must average over plans to see the designs' differences at all."]
     centre = next((r for r in recs if r["design"] == [110.0, 3.0, 5.0]), None)
     sa = None
+    summary_extra = {}
     if centre is not None:
         s = centre["surrogate"]
         L += ["", "## Gradient at the centre", "",
@@ -220,6 +272,9 @@ def main(argv=None) -> int:
                     cell = lambda q: "n/a" if q not in r else f"{_f(r[q])} ({_f(r[q + '_se'])})"
                     L.append(f"| {f} | {'/'.join(f'{v:g}' for v in r['design'])} | {r['plans']} | {cell('G1')} | "
                              f"{cell('G2')} | {cell('G2_expected')} |")
+            relax = _relaxation_lines(d, centre["design"], sa)
+            L += relax["lines"]
+            summary_extra["relaxation"] = relax["summaries"]
         if centre.get("cost"):
             c = centre["cost"]
             mem = c.get("memory", {})
@@ -233,7 +288,7 @@ def main(argv=None) -> int:
                   f"{centre['peak_rss_mb']:.0f} MB. Warm-up and snapshots {centre['wall_s']['build_and_snapshots']:.0f} s."]
     text = "\n".join(L) + "\n"
     (d / "production_report.md").write_text(text)
-    (d / "production_summary.json").write_text(json.dumps({"anchor": anchor, "tracking": tr, "sieving_rate": sv, "window_length": wl, "replicates": rel, "sign_agreement": sa}, indent=1, allow_nan=False))
+    (d / "production_summary.json").write_text(json.dumps({"anchor": anchor, "tracking": tr, "sieving_rate": sv, "window_length": wl, "replicates": rel, "sign_agreement": sa, **summary_extra}, indent=1, allow_nan=False))
     print(text)
     return 0
 

@@ -387,6 +387,40 @@ def test_rewarm_drift_at_a_fixed_design(small):
 
 
 @pytest.mark.slow  # the small case's snapshots: ~2 min to set up, run with -m slow
+def test_relaxation_chains_rewarms_from_the_base_on_each_side(small):
+    """relaxation: each side starts from the base snapshots (row 0 is the window's value at
+    x +- step there, 1e-12), row 1 is one re-warm at the moved design then a value (by hand,
+    1e-12), fd is the central difference per coded unit, and the window is left at the base."""
+    obj, win = small
+    saved = win.snapshots, win.moves
+    key = jax.random.PRNGKey(3)
+    h = 10.0 / 40.0                                       # 10 r/min in coded units
+    try:
+        res = W.relaxation(win, X0, key, 1, factors=[0])
+        a = res["factors"]["A"]
+        assert list(res["factors"]) == ["A"] and a["step_coded"] == pytest.approx(h, rel=1e-12)
+        assert win.snapshots is win.base
+        by_hand = {}
+        for side, s in (("plus", 1), ("minus", -1)):
+            xs = X0.at[0].add(s * h)
+            _, aux0 = win.value(xs, key)
+            win.rewarm(xs)
+            _, aux1 = win.value(xs, key)
+            win.snapshots = win.base
+            by_hand[side] = (aux0["responses"], aux1["responses"])
+            for m in (0, 1):
+                for q in W.RESPONSES:
+                    assert a[side][m][q] == pytest.approx(by_hand[side][m][q], rel=1e-12, abs=1e-12)
+        for m in (0, 1):
+            for q in W.RESPONSES:
+                want = (by_hand["plus"][m][q] - by_hand["minus"][m][q]) / (2 * h)
+                assert a["fd"][m][q] == pytest.approx(want, rel=1e-9, abs=1e-12)
+        assert a["fd"][1]["rewarm_s"] == pytest.approx(win.config.rewarm_steps * float(win.sep.system.dt), rel=1e-12)
+    finally:
+        win.snapshots, win.moves = saved
+
+
+@pytest.mark.slow  # the small case's snapshots: ~2 min to set up, run with -m slow
 def test_nonfinite_gradient_names_iteration_and_window(small):
     """A non-finite gradient from the window stops the optimiser naming the iteration and the
     window (its snapshots' move count and machine times)."""
@@ -480,6 +514,45 @@ def test_tracking_effects_and_verdicts():
     assert e["G2_A"]["verdict"] == "unresolved (full runs)"     # hard +0.5 against se 1
     assert e["G1_C"]["verdict"].startswith("unresolved")
     assert len(t["points"]) == 5 and t["hard_sd_centre"]["G1"] == pytest.approx(1.0)
+
+
+def test_relaxation_summary_means_se_and_verdicts():
+    """relaxation_summary over constructed records: per m the mean fd over the warm-ups with se
+    = sd / sqrt(records), one record keeps its own se, G2 is judged against the full runs'
+    G2_expected where they record it, and mismatched records or a bad call are refused."""
+    def rec(seed, g1, g2, moves=1, steps=2500):
+        fd = [{"move": m, "rewarm_s": m * steps * 2.5e-5, "G1": g1[m], "G2": g2[m], "G1_se": 0.5, "G2_se": 0.1,
+               "ln_k": -g1[m] / 10, "ln_k_se": 0.05} for m in range(moves + 1)]
+        return {"design": [110.0, 3.0, 5.0], "moves": moves, "rewarm_steps": steps, "dt_s": 2.5e-5, "seed": seed,
+                "factors": {"B": {"fd": fd}}}
+    recs = [rec(0, [-4.0, 1.0], [-10.0, 2.0]), rec(1, [-6.0, 2.0], [-12.0, 1.5]), rec(2, [-5.0, 3.0], [-11.0, 2.5])]
+    sign = {"factors": {"B": {"G1": {"fd": -1.9, "fd_se": 2.0}, "G2": {"fd": 1.0, "fd_se": 2.0},
+                              "G2_expected": {"fd": 1.6, "fd_se": 0.3}}}}
+    s = W.relaxation_summary(recs, sign)
+    assert s["records"] == 3 and s["seeds"] == [0, 1, 2] and s["rewarm_steps"] == 2500
+    r0, r1 = s["factors"]["B"]
+    assert r0["G1"] == pytest.approx(-5.0) and r0["G1_se"] == pytest.approx(1.0 / np.sqrt(3))
+    assert r1["G2"] == pytest.approx(2.0) and r1["G2_se"] == pytest.approx(0.5 / np.sqrt(3))
+    assert r0["G2_reference"] == "G2_expected" and r0["G2_verdict"] == "opposite"      # -11 +- 0.58 against +1.6
+    assert r1["G2_verdict"] == "same sign"                                            # 2.0 +- 0.29 against +1.6
+    assert r0["G1_verdict"] == "unresolved (full runs)"
+    # ln k judged against minus G1's FD: +0.5 +- 0.058 against -(-4.0 +- 0.5) is the same sign
+    sign["factors"]["B"]["G1"] = {"fd": -4.0, "fd_se": 0.5}
+    s = W.relaxation_summary(recs, sign)
+    r0 = s["factors"]["B"][0]
+    assert r0["ln_k"] == pytest.approx(0.5) and r0["ln_k_reference"] == "-G1" and r0["ln_k_verdict"] == "same sign"
+    assert r0["G1_verdict"] == "same sign" and "ln_hbar" not in r0                   # not recorded: left out
+    one = W.relaxation_summary(recs[0])
+    assert one["factors"]["B"][0]["G1_se"] == pytest.approx(0.5) and "G1_verdict" not in one["factors"]["B"][0]
+    with pytest.raises(ConfigError, match="records: need one design, moves and rewarm_steps"):
+        W.relaxation_summary([recs[0], rec(1, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], moves=2)])
+    with pytest.raises(ConfigError, match="records: need at least one"):
+        W.relaxation_summary([])
+    base = SimpleNamespace(config=SimpleNamespace(anchor="base"))
+    with pytest.raises(ConfigError, match="anchor: relaxation chains re-warms and needs 'latest'"):
+        W.relaxation(base, X0, KEY, 1)
+    with pytest.raises(ConfigError, match="moves: must be a positive integer"):
+        W.relaxation(base, X0, KEY, 0)
 
 
 def test_sign_agreement_fd_scaling_se_and_verdicts():

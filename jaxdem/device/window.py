@@ -136,6 +136,16 @@ agree in norm at H = 25 and 50 and disagree at H = 100 (the speed component of t
 so H = 50 holds there too; the smallest component (dC) misses 10 % at H = 50 while its absolute
 error is a small fraction of the gradient's norm.
 
+Direct and bed-mediated effects (:func:`relaxation`). The window's gradient is the design's
+effect on the rates *from a given bed*; a full run also carries the design's effect on the bed
+itself (how much flesh and seed lie where, how fast they move) built up over the run. The two are
+measured apart without differentiating through a long rollout: from the base snapshots the states
+are re-warmed m times W steps at x + step and at x - step (one factor at a time) and the
+surrogate's central difference is taken after each m. At m = 0 it is the direct effect; as m W dt
+grows beyond a blade passage the states carry the bed's response as well, and the difference's
+noise grows as the two chains decorrelate (``experiments.window_relaxation``; the window report
+sets each m against the full runs' central differences).
+
 Objective (:func:`make_objective`, :class:`DeviceWindow`): one sample is a window from one
 snapshot; an evaluation with key ``key`` takes K = ``plans`` distinct snapshots
 ``jax.random.permutation(key, S)[:K]`` (all of them when S = K). The snapshots are instants of
@@ -182,7 +192,7 @@ __all__ = ["Protocol", "WindowConfig", "Snapshots", "DeviceWindow", "design_from
            "surrogate_responses", "window_rates", "free_factor", "screen_band", "sliding_speed", "seed_hazard",
            "collect_snapshots", "common_neighbours", "scale_rates", "solve_scales", "hard_outcomes", "load_scales", "tracking",
            "ANCHOR_PATH", "rewarm_drift", "bottom_case", "make_window", "make_objective", "device_window",
-           "gradient_statistics", "horizon_study", "mean_responses", "delta_pseudo_values", "DEFAULT_MODE", "DEFAULT_BAND_WIDTH",
+           "gradient_statistics", "horizon_study", "relaxation", "relaxation_summary", "RATES", "RELAXATION_REFERENCES", "mean_responses", "delta_pseudo_values", "DEFAULT_MODE", "DEFAULT_BAND_WIDTH",
            "DEFAULT_BOND_SMOOTH", "RESPONSES"]
 
 #: Response order of the window (the scalarisation's names).
@@ -948,6 +958,144 @@ def rewarm_drift(win: DeviceWindow, x, key, moves: int) -> dict:
     return {"design": (0.5 * (_CODED_LO + _CODED_HI) + xc * 0.5 * (_CODED_HI - _CODED_LO)).tolist(),
             "x_coded": xc.tolist(), "moves": int(moves), "rewarm_steps": int(win.config.rewarm_steps),
             "anchor": win.config.anchor, "dt_s": float(win.sep.system.dt), "rows": rows, "slope": slope}
+
+
+#: The window rates whose logs ``relaxation`` differences besides G1, G2: the flesh sieving rate
+#: constant k and the seeds' mean hazard rate hbar (both anchored, 1/s).
+RATES = ("k", "hbar")
+
+
+def relaxation(win: DeviceWindow, x, key, moves: int, steps=None, factors=None) -> dict:
+    """How long the bed takes to carry a design change into the window's rates: central
+    differences of the anchored surrogate across states re-warmed at x +- step (one factor at a
+    time), against the re-warming time.
+
+    For each factor i (``factors``: indices into (A, B, C), default all) and each side s = +1, -1,
+    the snapshots are reset to the ones first collected (``win.base``) and re-warmed ``moves``
+    times at x + s step_i e_i (``DeviceWindow.rewarm``, which needs ``anchor="latest"`` so the
+    re-warms chain: after m of them each state has m W steps of the moved design behind it,
+    W = ``rewarm_steps``); after each m = 0 .. moves the surrogate (G1, G2, the K-mean model, same
+    key) is evaluated there. Per m,
+        fd_m = (y(x + step e_i; m) - y(x - step e_i; m)) / (2 step)      per coded unit,
+    with se from the two sides' delta-method se (independent once the chains decorrelate; an
+    overestimate at small m, where they share the snapshots); likewise the logs of the K-mean
+    rates k and hbar (``RATES``; se from the samples' spread), which the protocol model maps to G1
+    and G2 but which do not saturate where G1 does (the bed's flesh sieving fast enough that the
+    model's G1 is near 0). m = 0 is the window's direct
+    effect on the same states (what the AD gradient measures); as m grows the states carry the
+    design's effect on the bed, which full runs see and the window's gradient does not (module
+    docstring). ``steps``: natural units (default ``SIGN_STEPS``, the full-run sign check's
+    10 r/min, 0.5 mm, 2 deg). Leaves ``win.snapshots`` at the base snapshots."""
+    from design.optimise import RANGES
+    if not (isinstance(moves, (int, np.integer)) and moves >= 1):
+        raise ConfigError(f"moves: must be a positive integer, got {moves!r}")
+    if win.config.anchor != "latest":
+        raise ConfigError(f"anchor: relaxation chains re-warms and needs 'latest', got {win.config.anchor!r}")
+    steps = SIGN_STEPS if steps is None else tuple(float(s) for s in steps)
+    half = np.array([(hi - lo) / 2 for lo, hi in RANGES.values()])
+    if len(steps) != 3 or not all(math.isfinite(s) and s > 0 for s in steps):
+        raise ConfigError(f"steps: need three finite steps > 0 (r/min, mm, deg), got {steps!r}")
+    factors = tuple(range(3)) if factors is None else tuple(int(i) for i in factors)
+    if not factors or any(i not in (0, 1, 2) for i in factors):
+        raise ConfigError(f"factors: indices into (A, B, C) = 0, 1, 2, got {factors!r}")
+    x0 = np.asarray(x, float)
+    out = {"design": (0.5 * (_CODED_LO + _CODED_HI) + x0 * 0.5 * (_CODED_HI - _CODED_LO)).tolist(),
+           "x_coded": x0.tolist(), "moves": int(moves), "rewarm_steps": int(win.config.rewarm_steps),
+           "dt_s": float(win.sep.system.dt), "plans": win.plans, "horizon": int(win.config.horizon),
+           "scales": np.asarray(win.scales).tolist(), "steps": list(steps), "factors": {}}
+    names = tuple(RANGES)
+    for i in factors:
+        h = steps[i] / half[i]
+        sides = {}
+        for s in (1, -1):
+            xs = x0.copy()
+            xs[i] += s * h
+            win.snapshots = win.base
+            rows = []
+            for m in range(int(moves) + 1):
+                if m:
+                    win.rewarm(xs)
+                _, aux = win.value(xs, key)
+                row = {"move": m, "rewarm_s": m * int(win.config.rewarm_steps) * float(win.sep.system.dt),
+                       "machine_time_s": float(np.mean(np.asarray(win.snapshots.machine_time))),
+                       **{q: aux["responses"][q] for q in RESPONSES},
+                       **{f"{q}_se": aux["responses_se"][q] for q in RESPONSES}}
+                for q in RATES:
+                    # the rate's log, which does not saturate where the protocol model's G1 does
+                    v = np.asarray(aux["rates"][q], float)
+                    ok = v.size > 0 and np.all(v > 0)
+                    row[f"ln_{q}"] = float(np.log(v.mean())) if ok else None
+                    row[f"ln_{q}_se"] = (float(v.std(ddof=1) / math.sqrt(v.size) / v.mean())
+                                         if ok and v.size > 1 else None)
+                rows.append(row)
+            sides["plus" if s > 0 else "minus"] = rows
+        fd = []
+        for rp, rm in zip(sides["plus"], sides["minus"]):
+            row = {"move": rp["move"], "rewarm_s": rp["rewarm_s"]}
+            for q in RESPONSES + tuple(f"ln_{r}" for r in RATES):
+                if rp[q] is None or rm[q] is None:
+                    row[q] = row[f"{q}_se"] = None
+                    continue
+                row[q] = (rp[q] - rm[q]) / (2 * h)
+                sp, sm = rp[f"{q}_se"], rm[f"{q}_se"]
+                row[f"{q}_se"] = None if sp is None or sm is None else math.hypot(sp, sm) / (2 * h)
+            fd.append(row)
+        out["factors"][names[i]] = {"step_coded": h, **sides, "fd": fd}
+    win.snapshots = win.base
+    return out
+
+
+#: What ``relaxation_summary`` judges each differenced quantity against: the full-run outcome and
+#: the sign the physics gives the pair (a faster sieving rate k lowers G1; a higher hazard raises G2).
+RELAXATION_REFERENCES = {"G1": ("G1", 1), "G2": ("G2", 1), "ln_k": ("G1", -1), "ln_hbar": ("G2", 1)}
+
+
+def relaxation_summary(records, sign=None) -> dict:
+    """The :func:`relaxation` records of several warm-ups (mixture plans) at one design, moves and
+    re-warm length combined: per factor, response and m, the mean fd over the records with se =
+    sd / sqrt(records) (ddof 1; with one record the delta-method se of that record), and, where
+    ``sign`` (:func:`sign_agreement`'s output at that design) is given, the verdict of each m's
+    fd against the full-run FD (``sign_verdict``, names ("re-warmed window", "full runs"); G2
+    against G2_expected where the full runs record it, the like-for-like quantity; ln k against
+    minus G1's and ln hbar against G2's, ``RELAXATION_REFERENCES``). A quantity some record lacks
+    is left out."""
+    records = [records] if isinstance(records, Mapping) else list(records)
+    if not records:
+        raise ConfigError("records: need at least one relaxation record")
+    r0 = records[0]
+    for r in records[1:]:
+        if (not np.allclose(r["design"], r0["design"]) or r["moves"] != r0["moves"]
+                or r["rewarm_steps"] != r0["rewarm_steps"]):
+            raise ConfigError("records: need one design, moves and rewarm_steps, got "
+                              f"{[(r['design'], r['moves'], r['rewarm_steps']) for r in records]}")
+    out = {"design": r0["design"], "records": len(records), "seeds": [r.get("seed") for r in records],
+           "rewarm_steps": r0["rewarm_steps"], "dt_s": r0["dt_s"], "moves": r0["moves"], "factors": {}}
+    for f in r0["factors"]:
+        if any(f not in r["factors"] for r in records):
+            continue
+        rows = []
+        for m in range(r0["moves"] + 1):
+            row = {"move": m, "rewarm_s": r0["factors"][f]["fd"][m]["rewarm_s"]}
+            for q, (target, sgn) in RELAXATION_REFERENCES.items():
+                got = [r["factors"][f]["fd"][m].get(q) for r in records]
+                if any(v is None for v in got):
+                    continue                    # not recorded by every warm-up (an earlier record)
+                v = np.array(got, float)
+                if len(v) > 1:
+                    se = float(v.std(ddof=1) / math.sqrt(len(v)))
+                else:
+                    se = r0["factors"][f]["fd"][m][f"{q}_se"]
+                row[q], row[f"{q}_se"] = float(v.mean()), se
+                if sign is not None and f in sign.get("factors", {}):
+                    ref = "G2_expected" if target == "G2" and "G2_expected" in sign["factors"][f] else target
+                    cell = sign["factors"][f].get(ref)
+                    if cell is not None and cell.get("fd") is not None:
+                        row[f"{q}_verdict"] = sign_verdict(sgn * row[q], se, cell["fd"], cell["fd_se"],
+                                                           ("re-warmed window", "full runs"))
+                        row[f"{q}_reference"] = ref if sgn > 0 else f"-{ref}"
+            rows.append(row)
+        out["factors"][f] = rows
+    return out
 
 
 # ---------------------------------------------------------------- anchor data
