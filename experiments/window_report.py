@@ -49,20 +49,19 @@ def _relaxation_lines(d: Path, design, sa) -> dict:
         groups.setdefault((r["rewarm_steps"], r["moves"]), []).append(r)
     lines, summaries = [], []
     for (w, moves), rs in sorted(groups.items()):
-        # only the factors every warm-up of the group has (a campaign resumes factor by factor)
-        common = set.intersection(*(set(r["factors"]) for r in rs))
-        rs = [{**r, "factors": {f: v for f, v in r["factors"].items() if f in common}} for r in rs]
         s = relaxation_summary(rs, sa)
         summaries.append(s)
         if not s["factors"]:
             continue
         lines += ["", "### Re-warmed states: the bed's share of the design's effect", "",
-                  f"`python -m experiments.window_relaxation --seed S` (S = {', '.join(str(v) for v in s['seeds'])}; "
+                  f"`python -m experiments.window_relaxation --seed S` (S = {', '.join(str(v) for v in s['seeds'])}: "
+                  + "; ".join(f"{f} {', '.join(str(v) for v in seeds)}" for f, seeds in s["seeds_by_factor"].items())
+                  + "; "
                   f"records in `relaxation/`): from each warm-up's snapshots, the states are re-warmed m times "
                   f"{w} steps ({1e3 * w * s['dt_s']:.1f} ms each) at the centre +- the sign check's step, one factor "
                   "at a time, and the anchored surrogate is evaluated after each; fd is the central difference per "
-                  "coded unit, mean over the "
-                  f"{s['records']} warm-up(s), se {'from their spread' if s['records'] > 1 else 'by the delta method'}. "
+                  "coded unit, mean over the warm-ups that have the factor, se from their spread (by the delta "
+                  "method with one). "
                   "m = 0 is the window's direct effect on the same states (what the AD gradient sees); later m "
                   "carry the design's effect on the bed. G2 is judged against the full runs' expected G2.", "",
                   "Each cell: fd per coded unit (se) and the verdict against the full runs' central difference "
@@ -84,6 +83,13 @@ def _relaxation_lines(d: Path, design, sa) -> dict:
         tally = lambda vs: ", ".join(f"{v} {vs.count(v)}" for v in sorted(set(vs))) or "none"
         lines += ["", f"Verdicts at m = 0: {tally(v0)}; after {s['moves']} re-warms "
                   f"({1e3 * s['moves'] * w * s['dt_s']:.0f} ms): {tally(v1)}."]
+        K = rs[0]["plans"]
+        steps = 2 * K * s["moves"] * w
+        full = round(1.0 / s["dt_s"])
+        lines += ["", f"Cost: one factor's difference after {s['moves']} re-warms is 2 sides x {K} snapshots x "
+                  f"{s['moves']} x {w} = {steps} steps per warm-up, {steps / full:.2f} full 1 s runs "
+                  f"({full} steps); the three factors {3 * steps / full:.2f}, against 6 full runs per plan for the "
+                  "full-run central differences."]
     return {"lines": lines, "summaries": summaries}
 
 

@@ -23,6 +23,7 @@ from jaxdem.bonds import make_bonds  # noqa: E402
 from jaxdem.device import window as W  # noqa: E402
 from jaxdem.device.separator import set_design  # noqa: E402
 from jaxdem.errors import ConfigError, SimulationError  # noqa: E402
+from jaxdem.pytree import replace  # noqa: E402
 
 F64 = jnp.float64
 PROTO = W.Protocol(machine_time=1.0, feed_time=0.3, seed_mass=0.2, flesh_mass=0.8)
@@ -421,6 +422,36 @@ def test_relaxation_chains_rewarms_from_the_base_on_each_side(small):
 
 
 @pytest.mark.slow  # the small case's snapshots: ~2 min to set up, run with -m slow
+def test_a_rewarm_that_overflows_is_rerun_on_a_wider_layout(small):
+    """Snapshots laid on a cell list of capacity 1 overflow in the re-warm's first rebuild; the
+    re-warm is re-run on a wider layout (one relayout recorded, cell capacity grown, the row width
+    8 wider) and its states carry no error; with no retries allowed the overflow is named."""
+    obj, win = small
+    saved = win.snapshots, win.base, win.moves, list(win.relayouts)
+    try:
+        st = win.base.states
+        narrow = W.Snapshots(states=replace(st, nbrs=st.nbrs.set(cell_list_capacity=1)), speed=win.base.speed,
+                             machine_time=win.base.machine_time)
+        win.base = win.snapshots = narrow
+        win._compiled.clear()
+        with pytest.raises(SimulationError, match="neighbour-list overflow"):
+            win.rewarm(X0, max_retries=0)
+        win.base = win.snapshots = narrow
+        win._compiled.clear()
+        win.relayouts = []
+        win.rewarm(X0)
+        assert len(win.relayouts) == 1
+        ev = win.relayouts[0]
+        assert ev["cell_capacity"][0] == 1 and ev["cell_capacity"][1] > 1
+        assert ev["width"][1] >= ev["width"][0] + 8
+        assert not np.any(np.asarray(win.snapshots.states.error))
+        assert int(win.base.states.nbrs.idx.shape[-1]) == ev["width"][1]
+    finally:
+        win.snapshots, win.base, win.moves, win.relayouts = saved
+        win._compiled.clear()
+
+
+@pytest.mark.slow  # the small case's snapshots: ~2 min to set up, run with -m slow
 def test_nonfinite_gradient_names_iteration_and_window(small):
     """A non-finite gradient from the window stops the optimiser naming the iteration and the
     window (its snapshots' move count and machine times)."""
@@ -542,6 +573,13 @@ def test_relaxation_summary_means_se_and_verdicts():
     r0 = s["factors"]["B"][0]
     assert r0["ln_k"] == pytest.approx(0.5) and r0["ln_k_reference"] == "-G1" and r0["ln_k_verdict"] == "same sign"
     assert r0["G1_verdict"] == "same sign" and "ln_hbar" not in r0                   # not recorded: left out
+    # a fourth warm-up with B only and a factor C of its own: each factor pools the warm-ups that have it
+    extra = rec(3, [-5.0, 2.0], [-11.0, 2.0])
+    extra["factors"]["C"] = extra["factors"]["B"]
+    s4 = W.relaxation_summary(recs + [extra])
+    assert s4["seeds_by_factor"] == {"B": [0, 1, 2, 3], "C": [3]}
+    assert s4["factors"]["B"][0]["G1_se"] == pytest.approx(np.std([-4, -6, -5, -5], ddof=1) / 2)
+    assert s4["factors"]["C"][0]["G1_se"] == pytest.approx(0.5)
     one = W.relaxation_summary(recs[0])
     assert one["factors"]["B"][0]["G1_se"] == pytest.approx(0.5) and "G1_verdict" not in one["factors"]["B"][0]
     with pytest.raises(ConfigError, match="records: need one design, moves and rewarm_steps"):

@@ -562,16 +562,20 @@ def _stack(states):
     return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *states)
 
 
-def common_neighbours(system: System, states: list, headroom: float = 0.25) -> list:
+def common_neighbours(system: System, states: list, headroom: float = 0.25, min_width: int = 0,
+                      min_cell_capacity: int = 0) -> list:
     """The states with one neighbour-list layout (so they stack): a list allocated from the
     state with the widest list with ``headroom`` x its width extra (at least 8 slots; room for
-    the window, which cannot reallocate), rebuilt for every state's positions
+    the window, which cannot reallocate), at least ``min_width`` wide and with a cell capacity of
+    at least ``min_cell_capacity``, rebuilt for every state's positions
     (``NeighborList.update``) and the pair history moved onto it (``remap_history``)."""
     from ..engine import reallocate
     from ..neighbours import remap_history, search_positions
     widest = max(states, key=lambda s: s.nbrs.idx.shape[1])
     k = widest.nbrs.idx.shape[1]
-    template = reallocate(system, widest, extra_capacity=max(8, int(headroom * k))).nbrs
+    template = reallocate(system, widest, extra_capacity=max(8, int(headroom * k)), min_width=min_width).nbrs
+    if template.cell_list_capacity is not None and template.cell_list_capacity < min_cell_capacity:
+        template = template.set(cell_list_capacity=int(min_cell_capacity))
     out = []
     for s in states:
         p = s.particles
@@ -648,6 +652,7 @@ class DeviceWindow:
         self.scales = self._scales(scales)
         self.moves = 0
         self.traces = {"window": 0, "rewarm": 0}
+        self.relayouts: list = []   # re-warms re-run on a wider neighbour-list layout (rewarm)
         self.timings: dict = {}
         self._build()
 
@@ -819,16 +824,48 @@ class DeviceWindow:
         _check_errors(info["error"], f"window {self.window_name!r}")
         return ys, J, info
 
-    def rewarm(self, x) -> dict:
-        """Advance every snapshot W steps at coded x (the rule of the module docstring)."""
-        src = self.base if self.config.anchor == "base" else self.snapshots
-        new = self._call("rewarm", self._x(x), src)
+    def rewarm(self, x, max_retries: int = 3) -> dict:
+        """Advance every snapshot W steps at coded x (the rule of the module docstring). A re-warm
+        whose neighbour list overflows (the states moved further from the snapshots' layout than
+        its headroom) is re-run from the same states on a wider layout (:meth:`relayout`), up to
+        ``max_retries`` times; each is recorded in ``relayouts`` and recompiles the window."""
+        for attempt in range(int(max_retries) + 1):
+            src = self.base if self.config.anchor == "base" else self.snapshots
+            new = self._call("rewarm", self._x(x), src)
+            over = np.atleast_1d(np.asarray(new.states.error)) & errors_mod.NEIGHBOUR_OVERFLOW
+            if not over.any() or attempt == max_retries:
+                break
+            self.relayout(8 * 2 ** attempt)
         _check_errors(new.states.error, f"rewarm of {self.window_name!r}")
         if not np.all(np.isfinite(np.asarray(new.states.particles.pos))):
             raise SimulationError(f"rewarm of {self.window_name!r}: non-finite positions")
         self.snapshots = new
         self.moves += 1
         return {"forward_steps": self.snapshots.count * int(self.config.rewarm_steps)}
+
+    def relayout(self, extra: int) -> dict:
+        """Lay the base and the current snapshots on one wider neighbour-list layout
+        (:func:`common_neighbours`): ``extra`` more slots per row and a quarter more cell
+        capacity (at least one), so a re-warm that overflowed can be re-run. The compiled
+        functions are dropped (the shapes change). Returns the event, also appended to
+        ``relayouts``."""
+        system = self.sep.system
+        groups = [self.base] if self.snapshots is self.base else [self.base, self.snapshots]
+        states = [jax.tree_util.tree_map(lambda a, i=i: a[i], g.states) for g in groups for i in range(g.count)]
+        nb = self.base.states.nbrs
+        width, cap = int(nb.idx.shape[-1]), int(nb.cell_list_capacity or 0)
+        laid = common_neighbours(system, states, min_width=width + int(extra),
+                                 min_cell_capacity=max(cap + 1, -(-5 * cap // 4)) if cap else 0)
+        S = self.base.count
+        same = self.snapshots is self.base
+        self.base = replace(self.base, states=_stack(laid[:S]))
+        self.snapshots = self.base if same else replace(self.snapshots, states=_stack(laid[S:]))
+        self._compiled.clear()
+        new = self.base.states.nbrs
+        event = {"move": self.moves, "width": [width, int(new.idx.shape[-1])],
+                 "cell_capacity": [cap, int(new.cell_list_capacity or 0)]}
+        self.relayouts.append(event)
+        return event
 
     def measure(self, x, key, modes=("forward",), repeats: int = 1) -> dict:
         """Wall times (s, the fastest of ``repeats`` calls after compilation) of one value call
@@ -1042,6 +1079,7 @@ def relaxation(win: DeviceWindow, x, key, moves: int, steps=None, factors=None) 
             fd.append(row)
         out["factors"][names[i]] = {"step_coded": h, **sides, "fd": fd}
     win.snapshots = win.base
+    out["relayouts"] = list(win.relayouts)
     return out
 
 
@@ -1052,8 +1090,9 @@ RELAXATION_REFERENCES = {"G1": ("G1", 1), "G2": ("G2", 1), "ln_k": ("G1", -1), "
 
 def relaxation_summary(records, sign=None) -> dict:
     """The :func:`relaxation` records of several warm-ups (mixture plans) at one design, moves and
-    re-warm length combined: per factor, response and m, the mean fd over the records with se =
-    sd / sqrt(records) (ddof 1; with one record the delta-method se of that record), and, where
+    re-warm length combined: per factor, response and m, the mean fd over the records that have
+    the factor (``seeds_by_factor``) with se = sd / sqrt(records) (ddof 1; with one record the
+    delta-method se of that record), and, where
     ``sign`` (:func:`sign_agreement`'s output at that design) is given, the verdict of each m's
     fd against the full-run FD (``sign_verdict``, names ("re-warmed window", "full runs"); G2
     against G2_expected where the full runs record it, the like-for-like quantity; ln k against
@@ -1069,22 +1108,24 @@ def relaxation_summary(records, sign=None) -> dict:
             raise ConfigError("records: need one design, moves and rewarm_steps, got "
                               f"{[(r['design'], r['moves'], r['rewarm_steps']) for r in records]}")
     out = {"design": r0["design"], "records": len(records), "seeds": [r.get("seed") for r in records],
-           "rewarm_steps": r0["rewarm_steps"], "dt_s": r0["dt_s"], "moves": r0["moves"], "factors": {}}
-    for f in r0["factors"]:
-        if any(f not in r["factors"] for r in records):
-            continue
+           "rewarm_steps": r0["rewarm_steps"], "dt_s": r0["dt_s"], "moves": r0["moves"], "factors": {},
+           "seeds_by_factor": {}}
+    names = list(dict.fromkeys(f for r in records for f in r["factors"]))
+    for f in names:
+        have = [r for r in records if f in r["factors"]]        # a campaign adds warm-ups factor by factor
+        out["seeds_by_factor"][f] = [r.get("seed") for r in have]
         rows = []
         for m in range(r0["moves"] + 1):
-            row = {"move": m, "rewarm_s": r0["factors"][f]["fd"][m]["rewarm_s"]}
+            row = {"move": m, "rewarm_s": have[0]["factors"][f]["fd"][m]["rewarm_s"]}
             for q, (target, sgn) in RELAXATION_REFERENCES.items():
-                got = [r["factors"][f]["fd"][m].get(q) for r in records]
+                got = [r["factors"][f]["fd"][m].get(q) for r in have]
                 if any(v is None for v in got):
                     continue                    # not recorded by every warm-up (an earlier record)
                 v = np.array(got, float)
                 if len(v) > 1:
                     se = float(v.std(ddof=1) / math.sqrt(len(v)))
                 else:
-                    se = r0["factors"][f]["fd"][m][f"{q}_se"]
+                    se = have[0]["factors"][f]["fd"][m][f"{q}_se"]
                 row[q], row[f"{q}_se"] = float(v.mean()), se
                 if sign is not None and f in sign.get("factors", {}):
                     ref = "G2_expected" if target == "G2" and "G2_expected" in sign["factors"][f] else target
