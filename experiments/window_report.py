@@ -53,7 +53,7 @@ def _relaxation_lines(d: Path, design, sa) -> dict:
         summaries.append(s)
         if not s["factors"]:
             continue
-        lines += ["", "### Re-warmed states: the bed's share of the design's effect", "",
+        lines += ["", f"### Re-warmed states ({s['moves']} x {w} steps): the bed's share of the design's effect", "",
                   f"`python -m experiments.window_relaxation --seed S` (S = {', '.join(str(v) for v in s['seeds'])}: "
                   + "; ".join(f"{f} {', '.join(str(v) for v in seeds)}" for f, seeds in s["seeds_by_factor"].items())
                   + "; "
