@@ -964,6 +964,11 @@ def horizon_study(sep: Separator, snapshots: Snapshots, protocol: Protocol, hori
             "snapshot_time_s": np.asarray(snapshots.machine_time).tolist(), "dt_s": float(sep.system.dt)}
 
 
+def _natural(xc) -> list:
+    """The natural design (r/min, mm, deg) of a coded x (3,), on the host (``design_from_coded``'s map)."""
+    return (0.5 * (_CODED_LO + _CODED_HI) + np.asarray(xc, float) * 0.5 * (_CODED_HI - _CODED_LO)).tolist()
+
+
 def rewarm_drift(win: DeviceWindow, x, key, moves: int) -> dict:
     """The optimiser's re-warming at a fixed design (issue 12, section 4: design moves re-warm the
     snapshots). At coded ``x``, the anchored surrogate after m = 0 .. ``moves`` re-warms
@@ -992,7 +997,7 @@ def rewarm_drift(win: DeviceWindow, x, key, moves: int) -> dict:
         se = (float(np.sqrt(res @ res / (len(y) - 2) / np.sum((mv - mv.mean()) ** 2))) if len(y) > 2 else None)
         slope[q] = {"per_move": float(b), "se": se}
     xc = np.asarray(x, float)
-    return {"design": (0.5 * (_CODED_LO + _CODED_HI) + xc * 0.5 * (_CODED_HI - _CODED_LO)).tolist(),
+    return {"design": _natural(xc),
             "x_coded": xc.tolist(), "moves": int(moves), "rewarm_steps": int(win.config.rewarm_steps),
             "anchor": win.config.anchor, "dt_s": float(win.sep.system.dt), "rows": rows, "slope": slope}
 
@@ -1036,7 +1041,7 @@ def relaxation(win: DeviceWindow, x, key, moves: int, steps=None, factors=None) 
     if not factors or any(i not in (0, 1, 2) for i in factors):
         raise ConfigError(f"factors: indices into (A, B, C) = 0, 1, 2, got {factors!r}")
     x0 = np.asarray(x, float)
-    out = {"design": (0.5 * (_CODED_LO + _CODED_HI) + x0 * 0.5 * (_CODED_HI - _CODED_LO)).tolist(),
+    out = {"design": _natural(x0),
            "x_coded": x0.tolist(), "moves": int(moves), "rewarm_steps": int(win.config.rewarm_steps),
            "dt_s": float(win.sep.system.dt), "plans": win.plans, "horizon": int(win.config.horizon),
            "scales": np.asarray(win.scales).tolist(), "steps": list(steps), "factors": {}}
