@@ -217,11 +217,32 @@ class RSMModel:
     leverage: np.ndarray        # (n,)
     mse: float
     info: dict = field(default_factory=dict)
+    cov: np.ndarray | None = None  # (1 + len(terms),) * 2, mse (X'X)^-1: the coefficients' covariance
 
     def predict(self, coded, scale: str = "natural") -> np.ndarray:
         """coded: (n, k) or (k,). scale 'natural' back-transforms, 'transformed' does not."""
         yt = term_matrix(coded, self.factors, self.terms) @ self.coef
         return self.transform.inverse(yt) if scale == "natural" else yt
+
+    def gradient(self, coded) -> tuple[np.ndarray, np.ndarray]:
+        """The surface's gradient per coded unit at ``coded`` (k,) on the transformed scale, and its
+        standard error from the coefficients' covariance: g = J b, se = sqrt(diag(J cov J')), J (k, p)
+        the model row's derivative (d/dx_i of the term prod_j x_j is the sum over the factors equal
+        to i of the product of the others; at the centre of a full quadratic g is the linear
+        coefficients). Returns ((k,), (k,))."""
+        if self.cov is None:
+            raise ValueError("gradient: the model carries no coefficient covariance (fit it with fit_rsm)")
+        x = np.asarray(coded, dtype=float).reshape(-1)
+        k = len(self.factors)
+        if x.shape != (k,):
+            raise ValueError(f"coded: one point of {k} factors, got shape {np.shape(coded)}")
+        J = np.zeros((k, 1 + len(self.terms)))
+        for col, t in enumerate(self.terms, start=1):
+            parts = _term_parts(t, self.factors)
+            for pos, i in enumerate(parts):
+                J[i, col] += np.prod([x[j] for q, j in enumerate(parts) if q != pos])
+        g = J @ self.coef
+        return g, np.sqrt(np.einsum("ip,pq,iq->i", J, self.cov, J))
 
     def coefficients(self) -> dict:
         df = self.anova["residual"]["df"]
@@ -310,7 +331,7 @@ def fit_rsm(coded, y, factors: Sequence[str], terms: Sequence[str] | None = None
     press = float(((e / (1 - h)) ** 2).sum()) if np.all(h < 1 - 1e-12) else np.nan
     return RSMModel(factors, terms, tr, b, np.sqrt(np.diag(XtXi) * mse), anova,
                     r2=1 - sse / sst, adj_r2=1 - mse / (sst / (n - 1)), pred_r2=1 - press / sst,
-                    residuals=e, leverage=h, mse=mse, info=info)
+                    residuals=e, leverage=h, mse=mse, info=info, cov=XtXi * mse)
 
 
 def bootstrap_optimum(models, coded, goals, bounds, names: Sequence[str], n_boot: int = 200, seed: int = 0,

@@ -93,6 +93,42 @@ def _relaxation_lines(d: Path, design, sa) -> dict:
     return {"lines": lines, "summaries": summaries}
 
 
+def _rsm_gradient_lines(surf, sa, summaries, args) -> dict:
+    """The section on the RSM's gradient at the centre (``window.rsm_gradient_check`` on the
+    reference surface's runs ``surf["table"]``, against the sign check ``sa`` and the re-warmed
+    differences after the last move of the relaxation summary with the most factors)."""
+    from jaxdem.device.window import rsm_gradient_check
+    best = max((s for s in summaries if s["factors"]), key=lambda s: (len(s["factors"]), -s["moves"]), default=None)
+    relaxed = None if best is None else {f: rows[-1] for f, rows in best["factors"].items()}
+    chk = rsm_gradient_check(surf["table"], sa, relaxed)
+    used = "" if best is None else (f"; re-warmed: the difference after {best['moves']} x {best['rewarm_steps']} "
+                                    f"steps ({1e3 * best['moves'] * best['rewarm_steps'] * best['dt_s']:.0f} ms) "
+                                    "of the section above, ln k against minus G1's")
+    L = ["", "## Against the full runs' own RSM gradient at the centre", "",
+         f"The full quadratic fitted to the reference surface's {chk['runs']} full runs (the RSM the optimiser is "
+         f"checked against; {chk['df']} residual degrees of freedom) and differentiated at the centre "
+         "(`design.rsm.RSMModel.gradient`, se from the coefficients' covariance), per coded unit: the design's "
+         "effect over the whole box, where the sign check's central differences see +- "
+         f"{sa['steps'][0]:g} r/min, +- {sa['steps'][1]:g} mm, +- {sa['steps'][2]:g} deg. AD and full-run FD "
+         f"as in the sign check{used}. `python -m experiments.window_report" + _args(args) + "`.", "",
+         "| factor | outcome | RSM gradient (se) | AD (se): verdict | full-run FD (se): verdict | re-warmed (se): verdict |",
+         "|---|---|---|---|---|---|"]
+    for f, fac in chk["factors"].items():
+        for q, c in fac.items():
+            rel = ("n/a" if "relaxed" not in c else
+                   f"{c['relaxed_quantity']} {_g(c['relaxed'])} ({_g(c['relaxed_se'])}): {c['relaxed_verdict']}")
+            L.append(f"| {f} | {q} | {_g(c['rsm'])} ({_g(c['rsm_se'])}) | {_g(c['ad'])} ({_g(c['ad_se'])}): "
+                     f"{c['ad_verdict']} | {_g(c['fd'])} ({_g(c['fd_se'])}): {c['fd_verdict']} | {rel} |")
+    like = [(f, q) for f, fac in chk["factors"].items() for q in fac
+            if q == "G1" or q == ("G2_expected" if "G2_expected" in fac else "G2")]
+    tally = lambda key: (lambda vs: ", ".join(f"{v} {vs.count(v)}" for v in sorted(set(vs))) or "none")(
+        [chk["factors"][f][q][key] for f, q in like if key in chk["factors"][f][q]])
+    L += ["", "Verdicts against the RSM gradient over G1 and the like-for-like G2 (" + ", ".join(f"{f} {q}" for f, q in like)
+          + f"): the window's direct effect (AD) {tally('ad_verdict')}; the local full-run FD {tally('fd_verdict')}; "
+          f"the re-warmed window {tally('relaxed_verdict')}."]
+    return {"lines": L, "check": chk}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--dir", default=DEFAULT_DIR)
@@ -281,6 +317,9 @@ def main(argv=None) -> int:
             relax = _relaxation_lines(d, centre["design"], sa)
             L += relax["lines"]
             summary_extra["relaxation"] = relax["summaries"]
+            rg = _rsm_gradient_lines(surf, sa, relax["summaries"], args)
+            L += rg["lines"]
+            summary_extra["rsm_gradient"] = rg["check"]
         if centre.get("cost"):
             c = centre["cost"]
             mem = c.get("memory", {})

@@ -146,6 +146,42 @@ def test_synthetic_calibration_over_many_noise_draws():
     assert np.mean(no_d) >= 0.6                    # 5 D terms tested -> some false keeps
 
 
+def test_gradient_is_the_analytic_one_and_its_se_the_shifted_fits():
+    """RSMModel.gradient: at any point the fitted surface's derivative (the true one on noise-free
+    data, to rounding); its se equals the linear coefficients' se of the same data refitted in
+    coordinates centred at that point (OLS is equivariant: the full quadratic in x - x0 has the
+    gradient at x0 as its linear terms), and at the centre it is the linear coefficients."""
+    x, y, names, true = _synthetic(seed=1, sigma=0.0)
+    m = fit_rsm(x, y, names)
+    x0 = np.array([0.3, -0.6, 0.9, 0.1])
+    g, _ = m.gradient(x0)
+    i = {f: n for n, f in enumerate(names)}
+    want = np.zeros(len(names))
+    for t, b in true.items():
+        if t == "Intercept" or b == 0:
+            continue
+        parts = [i[c] for c in t if c in i]
+        if t.endswith("2"):
+            want[parts[0]] += 2 * b * x0[parts[0]]
+        elif len(parts) == 2:
+            want[parts[0]] += b * x0[parts[1]]
+            want[parts[1]] += b * x0[parts[0]]
+        else:
+            want[parts[0]] += b
+    np.testing.assert_allclose(g, want, rtol=0, atol=1e-9)
+    x, y, names, _ = _synthetic(seed=2)
+    m = fit_rsm(x, y, names)
+    g, se = m.gradient(x0)
+    shifted = fit_rsm(x - x0, y, names).coefficients()
+    np.testing.assert_allclose(g, [shifted[f]["estimate"] for f in names], rtol=1e-9)
+    np.testing.assert_allclose(se, [shifted[f]["se"] for f in names], rtol=1e-9)
+    g0, se0 = m.gradient(np.zeros(len(names)))
+    np.testing.assert_allclose(g0, m.coef[1:1 + len(names)], rtol=1e-12)
+    np.testing.assert_allclose(se0, m.se[1:1 + len(names)], rtol=1e-12)
+    with pytest.raises(ValueError, match="coded"):
+        m.gradient([0.0, 0.0])
+
+
 def test_anova_identities_press_and_statsmodels_agree():
     sm = pytest.importorskip("statsmodels.api")
     x, y, names, _ = _synthetic(seed=3, sigma=0.3)

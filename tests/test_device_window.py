@@ -593,6 +593,39 @@ def test_relaxation_summary_means_se_and_verdicts():
         W.relaxation(base, X0, KEY, 0)
 
 
+def test_rsm_gradient_check_fits_each_outcome_and_judges_each_estimate():
+    """rsm_gradient_check on a constructed Box-Behnken table (two plans a point, three centres):
+    the fitted surfaces' gradient at the centre is their linear terms (known here to the noise's
+    se), the AD, the local FD and the re-warmed rows are each judged against it at 2 se (ln k
+    against minus G1's), an outcome a run lacks is left out, and too few runs are refused."""
+    from design.doe import box_behnken
+    x = np.concatenate([box_behnken(3, 3), box_behnken(3, 0)])            # 15 + 12 runs
+    rng = np.random.default_rng(0)
+    g1 = 5.0 - 4.0 * x[:, 0] + 1.5 * x[:, 0] ** 2 + 0.7 * x[:, 0] * x[:, 2] + rng.normal(0, 0.3, len(x))
+    g2 = 5.0 + 2.5 * x[:, 0] + 0.4 * x[:, 1] + rng.normal(0, 0.1, len(x))
+    table = [{"coded": r.tolist(), "G1": a, "G2": b, "G2_expected": b} for r, a, b in zip(x, g1, g2)]
+    table[0]["G2_expected"] = None                                          # an older run: left out
+    sign = {"design": [110.0, 3.0, 5.0], "factors": {
+        "A": {"G1": {"ad": -80.0, "ad_se": 30.0, "fd": 8.0, "fd_se": 3.0}, "G2": {"ad": 2.0, "ad_se": 0.3, "fd": 1.0, "fd_se": 1.5}},
+        "B": {"G1": {"ad": 0.0, "ad_se": 0.1, "fd": -1.9, "fd_se": 2.0}, "G2": {"ad": -10.0, "ad_se": 2.7, "fd": 1.6, "fd_se": 0.3}},
+        "C": {"G1": {"ad": -0.1, "ad_se": 0.06}, "G2": {"ad": 0.5, "ad_se": 0.2}}}}
+    relaxed = {"A": {"ln_k": 1.25, "ln_k_se": 0.4, "G2": 3.6, "G2_se": 1.2}, "B": {"ln_k": 0.4, "ln_k_se": 0.2, "G2": 2.2, "G2_se": 0.7}}
+    out = W.rsm_gradient_check(table, sign, relaxed)
+    assert out["coded"] == [0.0, 0.0, 0.0] and out["runs"] == 27 and out["df"] == 17
+    a, b = out["factors"]["A"], out["factors"]["B"]
+    assert "G2_expected" not in a                                            # one run lacks it
+    assert a["G1"]["rsm"] == pytest.approx(-4.0, abs=3 * a["G1"]["rsm_se"]) and a["G1"]["rsm_se"] < 0.1
+    assert b["G2"]["rsm"] == pytest.approx(0.4, abs=3 * b["G2"]["rsm_se"])
+    assert a["G1"]["ad_verdict"] == "same sign" and a["G1"]["fd_verdict"] == "opposite"
+    assert b["G2"]["ad_verdict"] == "opposite" and b["G2"]["fd_verdict"] == "same sign"
+    assert a["G1"]["relaxed"] == -1.25 and a["G1"]["relaxed_quantity"] == "-ln_k"
+    assert a["G1"]["relaxed_verdict"] == "same sign"                         # -1.25 +- 0.4 against -4
+    assert b["G2"]["relaxed_verdict"] == "same sign" and b["G1"]["relaxed_verdict"].startswith("unresolved")
+    assert out["factors"]["C"]["G1"]["fd_verdict"] == "no full runs"
+    with pytest.raises(ConfigError, match="table: a full quadratic"):
+        W.rsm_gradient_check(table[:10], sign)
+
+
 def test_sign_agreement_fd_scaling_se_and_verdicts():
     """Central FD of constructed full runs at the centre +- (10 r/min, 0.5 mm, 2 deg): per coded
     unit fd = (mean+ - mean-) / (2 step) * half range (A: 40/20 = 2, B: 2/1 = 2, C: 5/4 = 1.25),

@@ -192,7 +192,7 @@ __all__ = ["Protocol", "WindowConfig", "Snapshots", "DeviceWindow", "design_from
            "surrogate_responses", "window_rates", "free_factor", "screen_band", "sliding_speed", "seed_hazard",
            "collect_snapshots", "common_neighbours", "scale_rates", "solve_scales", "hard_outcomes", "load_scales", "tracking",
            "ANCHOR_PATH", "rewarm_drift", "bottom_case", "make_window", "make_objective", "device_window",
-           "gradient_statistics", "horizon_study", "relaxation", "relaxation_summary", "RATES", "RELAXATION_REFERENCES", "mean_responses", "delta_pseudo_values", "DEFAULT_MODE", "DEFAULT_BAND_WIDTH",
+           "gradient_statistics", "horizon_study", "relaxation", "relaxation_summary", "rsm_gradient_check", "RATES", "RELAXATION_REFERENCES", "mean_responses", "delta_pseudo_values", "DEFAULT_MODE", "DEFAULT_BAND_WIDTH",
            "DEFAULT_BOND_SMOOTH", "RESPONSES"]
 
 #: Response order of the window (the scalarisation's names).
@@ -1570,6 +1570,61 @@ def sign_agreement(records, hard_at=hard_outcomes, steps=SIGN_STEPS) -> dict:
                     cell["fd_se_paired"] = float(d.std(ddof=1) / math.sqrt(len(d)))
                 cell["verdict"] = sign_verdict(ad, ad_se, cell["fd"], cell["fd_se"], ("AD", "full runs"))
             fac[q] = cell
+        out["factors"][f] = fac
+    return out
+
+
+def rsm_gradient_check(table, sign, relaxed=None) -> dict:
+    """The window's direct effect (AD), the full runs' local central differences and, optionally,
+    the re-warmed differences, each against the gradient of the full runs' own quadratic RSM at
+    ``sign``'s design, per coded unit: the scale the RSM optimum (what the optimiser is checked
+    against) sees, next to the sign check's +-10 r/min, +-0.5 mm, +-2 deg.
+
+    ``table``: the RSM's runs ({"coded": [3], q: value} for q in ``SIGN_OUTCOMES``; a quantity
+    some run lacks is left out), the full quadratic fitted on each (``design.rsm.fit_rsm``) and
+    differentiated at the design (``RSMModel.gradient``, se from the coefficients' covariance,
+    ``df`` residual degrees of freedom). ``sign``: :func:`sign_agreement`'s output. ``relaxed``:
+    {factor: row of :func:`relaxation_summary`} (its last move, say): its G2 is judged against
+    the RSM's G2_expected where fitted, its ln k against minus G1's. Verdicts by
+    :func:`sign_verdict` (2 se on both sides). Returns {"design", "coded", "runs", "df",
+    "factors": {f: {q: {"rsm", "rsm_se", "ad", "ad_se", "ad_verdict", "fd", "fd_se",
+    "fd_verdict", ["relaxed", "relaxed_se", "relaxed_verdict", "relaxed_quantity"]}}}}."""
+    from design.optimise import RANGES
+    from design.rsm import fit_rsm
+    rows = list(table)
+    if len(rows) < 11:
+        raise ConfigError(f"table: a full quadratic in 3 factors needs more than 10 runs, got {len(rows)}")
+    names = list(RANGES)
+    x = np.array([r["coded"] for r in rows], float)
+    lo, hi = np.array([v[0] for v in RANGES.values()]), np.array([v[1] for v in RANGES.values()])
+    x0 = (2 * np.asarray(sign["design"], float) - (lo + hi)) / (hi - lo)
+    out = {"design": list(sign["design"]), "coded": x0.tolist(), "runs": len(rows), "df": None, "factors": {}}
+    fits = {}
+    for q in SIGN_OUTCOMES:
+        if any(r.get(q) is None for r in rows):
+            continue
+        m = fit_rsm(x, np.array([r[q] for r in rows], float), names, response=q)
+        fits[q] = m.gradient(x0)
+        out["df"] = int(m.anova["residual"]["df"])
+    for i, f in enumerate(names):
+        fac = {}
+        cells = sign["factors"].get(f, {})
+        for q, (g, se) in fits.items():
+            c = cells.get(q) or {}
+            cell = {"rsm": float(g[i]), "rsm_se": float(se[i]), "ad": c.get("ad"), "ad_se": c.get("ad_se"),
+                    "fd": c.get("fd"), "fd_se": c.get("fd_se")}
+            cell["ad_verdict"] = sign_verdict(cell["ad"], cell["ad_se"], cell["rsm"], cell["rsm_se"], ("AD", "RSM"))
+            cell["fd_verdict"] = (sign_verdict(cell["fd"], cell["fd_se"], cell["rsm"], cell["rsm_se"],
+                                               ("full-run FD", "RSM")) if cell["fd"] is not None else "no full runs")
+            fac[q] = cell
+        row = (relaxed or {}).get(f)
+        if row is not None:
+            for q, key, sgn in (("G1", "ln_k", -1), ("G2_expected" if "G2_expected" in fits else "G2", "G2", 1)):
+                if q in fac and key in row:
+                    fac[q].update(relaxed=float(sgn * row[key]), relaxed_se=row[f"{key}_se"],
+                                  relaxed_quantity=("-" if sgn < 0 else "") + key,
+                                  relaxed_verdict=sign_verdict(sgn * row[key], row[f"{key}_se"], fac[q]["rsm"],
+                                                               fac[q]["rsm_se"], ("re-warmed window", "RSM")))
         out["factors"][f] = fac
     return out
 
