@@ -126,7 +126,24 @@ def _rsm_gradient_lines(surf, sa, summaries, args) -> dict:
     L += ["", "Verdicts against the RSM gradient over G1 and the like-for-like G2 (" + ", ".join(f"{f} {q}" for f, q in like)
           + f"): the window's direct effect (AD) {tally('ad_verdict')}; the local full-run FD {tally('fd_verdict')}; "
           f"the re-warmed window {tally('relaxed_verdict')}."]
-    return {"lines": L, "check": chk}
+    runs = surf["table"] + [r for r in surf.get("checks", []) if r.get("G1") is not None]
+    every = rsm_gradient_check(runs, sa)
+    lof = lambda c, q: ("n/a" if not c["lack_of_fit"].get(q) else
+                        f"F {_g(c['lack_of_fit'][q]['F'])} on {c['lack_of_fit'][q]['df']} df, p {_g(c['lack_of_fit'][q]['p'])}")
+    L += ["", f"The same quadratic fitted to every full run of the model ({every['runs']} runs at {every['settings']} "
+          "settings: the surface's and every check's, the sign check's and the optimisers' finals among them) has the gradient below; its lack of fit "
+          "against the replicates' pure error tests whether a quadratic can follow the runs at all.", "",
+          "| outcome | dA (se) | dB (se) | dC (se) | lack of fit, every run | lack of fit, the surface's runs |",
+          "|---|---|---|---|---|---|"]
+    for q in every["lack_of_fit"]:
+        g = [every["factors"][f][q] for f in every["factors"]]
+        L.append(f"| {q} | " + " | ".join(f"{_g(c['rsm'])} ({_g(c['rsm_se'])})" for c in g)
+                 + f" | {lof(every, q)} | {lof(chk, q)} |")
+    bad = [q for q, v in every["lack_of_fit"].items() if v and v["p"] < 0.05]
+    L += ["", ("At the 5 % level the quadratic does not follow every run for " + ", ".join(bad) + ": the response has "
+               "structure at a finer scale than the surface's design, which is where the local differences and the box-scale "
+               "gradient can disagree." if bad else "At the 5 % level the quadratic follows every run for each outcome.")]
+    return {"lines": L, "check": chk, "every_run": every}
 
 
 def main(argv=None) -> int:
@@ -319,7 +336,7 @@ def main(argv=None) -> int:
             summary_extra["relaxation"] = relax["summaries"]
             rg = _rsm_gradient_lines(surf, sa, relax["summaries"], args)
             L += rg["lines"]
-            summary_extra["rsm_gradient"] = rg["check"]
+            summary_extra["rsm_gradient"] = {"surface": rg["check"], "every_run": rg["every_run"]}
         if centre.get("cost"):
             c = centre["cost"]
             mem = c.get("memory", {})

@@ -622,6 +622,14 @@ def test_rsm_gradient_check_fits_each_outcome_and_judges_each_estimate():
     assert a["G1"]["relaxed_verdict"] == "same sign"                         # -1.25 +- 0.4 against -4
     assert b["G2"]["relaxed_verdict"] == "same sign" and b["G1"]["relaxed_verdict"].startswith("unresolved")
     assert out["factors"]["C"]["G1"]["fd_verdict"] == "no full runs"
+    assert out["settings"] == 13 and out["lack_of_fit"]["G1"]["p"] > 0.01              # a true quadratic
+    # natural designs instead of coded ones; a cubic term A B^2 that no quadratic follows on this
+    # design (one of its three lack-of-fit directions)
+    bumped = [{"design": (110.0 + 40.0 * r[0], 3.0 + 2.0 * r[1], 5.0 + 5.0 * r[2]), "G1": a + 6.0 * r[0] * r[1] ** 2,
+               "G2": b} for r, a, b in zip(x, g1, g2)]
+    nat = W.rsm_gradient_check(bumped, sign)
+    assert nat["coded"] == [0.0, 0.0, 0.0] and nat["lack_of_fit"]["G1"]["p"] < 1e-3
+    assert nat["factors"]["A"]["G2"]["rsm"] == pytest.approx(out["factors"]["A"]["G2"]["rsm"], rel=1e-9)
     with pytest.raises(ConfigError, match="table: a full quadratic"):
         W.rsm_gradient_check(table[:10], sign)
 

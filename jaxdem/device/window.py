@@ -1580,10 +1580,11 @@ def rsm_gradient_check(table, sign, relaxed=None) -> dict:
     ``sign``'s design, per coded unit: the scale the RSM optimum (what the optimiser is checked
     against) sees, next to the sign check's +-10 r/min, +-0.5 mm, +-2 deg.
 
-    ``table``: the RSM's runs ({"coded": [3], q: value} for q in ``SIGN_OUTCOMES``; a quantity
-    some run lacks is left out), the full quadratic fitted on each (``design.rsm.fit_rsm``) and
-    differentiated at the design (``RSMModel.gradient``, se from the coefficients' covariance,
-    ``df`` residual degrees of freedom). ``sign``: :func:`sign_agreement`'s output. ``relaxed``:
+    ``table``: the RSM's runs ({"coded": [3] or "design": [3] natural, q: value} for q in
+    ``SIGN_OUTCOMES``; a quantity some run lacks is left out), the full quadratic fitted on each
+    (``design.rsm.fit_rsm``) and differentiated at the design (``RSMModel.gradient``, se from the
+    coefficients' covariance, ``df`` residual degrees of freedom; ``lack_of_fit`` {q: {"F", "p",
+    "df"}} from the replicated settings, None without them). ``sign``: :func:`sign_agreement`'s output. ``relaxed``:
     {factor: row of :func:`relaxation_summary`} (its last move, say): its G2 is judged against
     the RSM's G2_expected where fitted, its ln k against minus G1's. Verdicts by
     :func:`sign_verdict` (2 se on both sides). Returns {"design", "coded", "runs", "df",
@@ -1595,10 +1596,12 @@ def rsm_gradient_check(table, sign, relaxed=None) -> dict:
     if len(rows) < 11:
         raise ConfigError(f"table: a full quadratic in 3 factors needs more than 10 runs, got {len(rows)}")
     names = list(RANGES)
-    x = np.array([r["coded"] for r in rows], float)
     lo, hi = np.array([v[0] for v in RANGES.values()]), np.array([v[1] for v in RANGES.values()])
-    x0 = (2 * np.asarray(sign["design"], float) - (lo + hi)) / (hi - lo)
-    out = {"design": list(sign["design"]), "coded": x0.tolist(), "runs": len(rows), "df": None, "factors": {}}
+    coded = lambda d: (2 * np.asarray(d, float) - (lo + hi)) / (hi - lo)
+    x = np.array([r["coded"] if "coded" in r else coded(r["design"]) for r in rows], float)
+    x0 = coded(sign["design"])
+    out = {"design": list(sign["design"]), "coded": x0.tolist(), "runs": len(rows),
+           "settings": len({tuple(np.round(v, 9)) for v in x}), "df": None, "lack_of_fit": {}, "factors": {}}
     fits = {}
     for q in SIGN_OUTCOMES:
         if any(r.get(q) is None for r in rows):
@@ -1606,6 +1609,8 @@ def rsm_gradient_check(table, sign, relaxed=None) -> dict:
         m = fit_rsm(x, np.array([r[q] for r in rows], float), names, response=q)
         fits[q] = m.gradient(x0)
         out["df"] = int(m.anova["residual"]["df"])
+        lof = m.anova.get("lack_of_fit")
+        out["lack_of_fit"][q] = None if lof is None else {"F": lof["F"], "p": lof["p"], "df": lof["df"]}
     for i, f in enumerate(names):
         fac = {}
         cells = sign["factors"].get(f, {})
