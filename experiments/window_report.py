@@ -93,6 +93,56 @@ def _relaxation_lines(d: Path, design, sa) -> dict:
     return {"lines": lines, "summaries": summaries}
 
 
+def _remainder_lines(sa, runs) -> dict:
+    """The section on when each sign-check step acts on G1 over the full runs
+    (``window.remainder_difference`` of the step's + and - runs, paired by plan)."""
+    import numpy as np
+    from jaxdem.errors import ConfigError
+    from jaxdem.device.window import remainder_difference
+    pairs = {}
+    for f, fac in sa["factors"].items():
+        try:
+            pairs[f] = remainder_difference(runs, fac["plus"], fac["minus"])
+        except ConfigError:
+            continue
+    if not pairs:
+        return {"lines": [], "pairs": pairs}
+    names = list(pairs)
+    L = ["", "### When the design acts on G1 over a full run", "",
+         "The flesh fed and not yet sieved, M(t) in grams (G1 is M at 1 s over the product), at the sign check's + "
+         "design minus its - design, paired by mixture plan (`window.remainder_difference`); mean (se) and the plans with "
+         "a positive difference. A negative difference early in the run is the step speeding the bulk's sieving, which "
+         "is what a window's rate sees; the last row is the step's effect on G1's numerator.", "",
+         "| t (s) | " + " | ".join(f"{f}: {'/'.join(f'{v:g}' for v in pairs[f]['plus'])} - "
+                                   f"{'/'.join(f'{v:g}' for v in pairs[f]['minus'])} ({len(pairs[f]['plans'])} plans)"
+                                   for f in names) + " |",
+         "|---|" + "---|" * len(names)]
+    times = sorted({round(r["t"], 6) for f in names for r in pairs[f]["rows"]})
+    for t in times:
+        cells = []
+        for f in names:
+            r = next((r for r in pairs[f]["rows"] if abs(r["t"] - t) < 1e-6), None)
+            cells.append("" if r is None else f"{r['mean']:+.2f} ({r['se']:.2f}) {r['positive']}/{len(pairs[f]['plans'])}")
+        L.append(f"| {t:.2f} | " + " | ".join(cells) + " |")
+    says = []
+    for f in names:
+        p = pairs[f]
+        last = p["rows"][-1]
+        if not p["final_sign"]:
+            says.append(f"{f}: the difference at {last['t']:.2f} s, {last['mean']:+.2f} ({last['se']:.2f}) g, is inside "
+                        "twice its se")
+            continue
+        early = [r for r in p["rows"] if r["t"] < p["settled_s"] and abs(r["mean"]) > 2 * r["se"]
+                 and np.sign(r["mean"]) != p["final_sign"]]
+        says.append(f"{f}: {last['mean']:+.2f} ({last['se']:.2f}) g at {last['t']:.2f} s ({last['positive']} of "
+                    f"{len(p['plans'])} plans positive), of that sign beyond 2 se from {p['settled_s']:.2f} s on"
+                    + (f"; before, {len(early)} of the rows are beyond 2 se of the other sign (largest "
+                       f"{min(early, key=lambda r: -abs(r['mean']))['mean']:+.2f} g at "
+                       f"{min(early, key=lambda r: -abs(r['mean']))['t']:.2f} s)" if early else ""))
+    L += ["", "; ".join(says) + "."]
+    return {"lines": L, "pairs": pairs}
+
+
 def _rsm_gradient_lines(surf, sa, summaries, args) -> dict:
     """The section on the RSM's gradient at the centre (``window.rsm_gradient_check`` on the
     reference surface's runs ``surf["table"]``, against the sign check ``sa`` and the re-warmed
@@ -331,9 +381,25 @@ def main(argv=None) -> int:
                     cell = lambda q: "n/a" if q not in r else f"{_f(r[q])} ({_f(r[q + '_se'])})"
                     L.append(f"| {f} | {'/'.join(f'{v:g}' for v in r['design'])} | {r['plans']} | {cell('G1')} | "
                              f"{cell('G2')} | {cell('G2_expected')} |")
+            rd = _remainder_lines(sa, [] if model is None else device_report._at_model(runs_all, model))
+            L += rd["lines"]
+            summary_extra["remainder_difference"] = rd["pairs"]
             relax = _relaxation_lines(d, centre["design"], sa)
             L += relax["lines"]
             summary_extra["relaxation"] = relax["summaries"]
+            longest = max((x for x in relax["summaries"] if x["factors"]), key=lambda x: x["moves"] * x["rewarm_steps"],
+                          default=None)
+            snap_t = centre.get("snapshot_time_s")
+            for f, p in rd["pairs"].items():
+                if longest is None or not snap_t or not p["settled_s"] or f not in longest["factors"]:
+                    continue
+                reach = max(snap_t) + longest["moves"] * longest["rewarm_steps"] * longest["dt_s"]
+                L += ["", f"Timing ({f}): the re-warms start from snapshots at {min(snap_t):.3f}-{max(snap_t):.3f} s of "
+                      f"machine time (plan {centre.get('seed', 0)}'s warm-up) and the longest "
+                      f"({longest['moves']} x {longest['rewarm_steps']} steps) reaches {reach:.2f} s; the full runs' "
+                      f"remainder difference for {f} takes its final sign beyond 2 se from {p['settled_s']:.2f} s on "
+                      f"(section \"When the design acts on G1 over a full run\"), "
+                      + ("after" if p["settled_s"] > reach else "before") + " the longest re-warm ends."]
             rg = _rsm_gradient_lines(surf, sa, relax["summaries"], args)
             L += rg["lines"]
             summary_extra["rsm_gradient"] = {"surface": rg["check"], "every_run": rg["every_run"]}

@@ -634,6 +634,37 @@ def test_rsm_gradient_check_fits_each_outcome_and_judges_each_estimate():
         W.rsm_gradient_check(table[:10], sign)
 
 
+def test_remainder_difference_pairs_plans_and_finds_when_the_sign_settles():
+    """remainder_difference on constructed runs whose remainder M(t) is known: the higher speed
+    sieves 10 g faster until 0.7 s and leaves 3 g more after, with a plan-to-plan offset that
+    pairing cancels; the rows carry the paired mean, its se and the count of positive plans, the
+    sign settles at the first row after 0.7 s, and fewer than 3 common plans are refused."""
+    t = np.arange(0.0, 1.0001, 0.005)
+    fed = 0.2 * np.minimum(t / 0.3, 1.0)
+    share = 0.8
+
+    def run(speed, plan, shift):
+        m = 0.1 * np.exp(-5.0 * np.maximum(t - 0.3, 0.0)) * np.minimum(t / 0.3, 1.0) + 1e-3 * plan
+        m = m + 1e-3 * shift(t)
+        return {"design": {"speed_rpm": speed, "gap_mm": 3.0, "angle_deg": 5.0, "plan": plan},
+                "fed_kg": {"seed": 0.2 * (1 - share), "flesh": 0.2 * share},
+                "series": {"time": t.tolist(), "fed_kg": fed.tolist(), "juice_flesh_kg": (fed * share - m).tolist()}}
+    jitter = [0.0, 0.5, -0.5, 0.25]
+    step = lambda j: (lambda tt: np.where(tt < 0.7, -10.0, 3.0) + j * (tt >= 0.7))
+    runs = [run(100.0, p, lambda tt: 0.0 * tt) for p in range(4)] + [run(120.0, p, step(j)) for p, j in enumerate(jitter)]
+    runs.append(run(120.0, 7, step(0.0)))                                   # no partner at 100: left out
+    out = W.remainder_difference(runs, (120.0, 3.0, 5.0), (100.0, 3.0, 5.0))
+    assert out["plans"] == [0, 1, 2, 3] and out["rows"][0]["t"] == pytest.approx(0.3)
+    by_t = {round(r["t"], 3): r for r in out["rows"]}
+    assert by_t[0.5]["mean"] == pytest.approx(-10.0, abs=1e-6) and by_t[0.5]["se"] == pytest.approx(0.0, abs=1e-6)
+    assert by_t[0.5]["positive"] == 0 and by_t[1.0]["positive"] == 4
+    assert by_t[1.0]["mean"] == pytest.approx(3.0 + np.mean(jitter), abs=1e-6)
+    assert by_t[1.0]["se"] == pytest.approx(np.std(jitter, ddof=1) / 2, rel=1e-6)
+    assert out["final_sign"] == 1.0 and out["settled_s"] == pytest.approx(0.7)
+    with pytest.raises(ConfigError, match="need >= 3 common plans"):
+        W.remainder_difference(runs[:2] + runs[4:6], (120.0, 3.0, 5.0), (100.0, 3.0, 5.0))
+
+
 def test_sign_agreement_fd_scaling_se_and_verdicts():
     """Central FD of constructed full runs at the centre +- (10 r/min, 0.5 mm, 2 deg): per coded
     unit fd = (mean+ - mean-) / (2 step) * half range (A: 40/20 = 2, B: 2/1 = 2, C: 5/4 = 1.25),

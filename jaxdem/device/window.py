@@ -192,7 +192,7 @@ __all__ = ["Protocol", "WindowConfig", "Snapshots", "DeviceWindow", "design_from
            "surrogate_responses", "window_rates", "free_factor", "screen_band", "sliding_speed", "seed_hazard",
            "collect_snapshots", "common_neighbours", "scale_rates", "solve_scales", "hard_outcomes", "load_scales", "tracking",
            "ANCHOR_PATH", "rewarm_drift", "bottom_case", "make_window", "make_objective", "device_window",
-           "gradient_statistics", "horizon_study", "relaxation", "relaxation_summary", "rsm_gradient_check", "RATES", "RELAXATION_REFERENCES", "mean_responses", "delta_pseudo_values", "DEFAULT_MODE", "DEFAULT_BAND_WIDTH",
+           "gradient_statistics", "horizon_study", "relaxation", "relaxation_summary", "rsm_gradient_check", "remainder_difference", "RATES", "RELAXATION_REFERENCES", "mean_responses", "delta_pseudo_values", "DEFAULT_MODE", "DEFAULT_BAND_WIDTH",
            "DEFAULT_BOND_SMOOTH", "RESPONSES"]
 
 #: Response order of the window (the scalarisation's names).
@@ -1300,6 +1300,55 @@ def _remainder(run: Mapping):
     return t, fed * share - juice, int(np.argmax(fed >= 0.999 * fed[-1]))
 
 
+def remainder_difference(runs, plus, minus, times=None) -> dict:
+    """When a design step acts on G1 over a full run: the flesh fed and not yet sieved, M(t)
+    (``_remainder``, grams), at ``plus`` minus at ``minus``, paired by mixture plan (common random
+    numbers: the same feed), at each of ``times`` (s; default every 50 ms from the end of the feed
+    and the runs' common end, M interpolated in the 5 ms series). G1 is M(T) over the product, so the
+    difference at T carries the step's effect on G1; earlier times show whether the step's effect
+    on the bulk's sieving (what a window's rate sees) has the same sign.
+
+    ``runs``: full-run records (``design``: speed_rpm, gap_mm, angle_deg, plan; ``series``), the
+    designs matched to 1e-6. Returns {"plus", "minus", "plans": [common plans], "rows": [{"t",
+    "mean", "se" (sd / sqrt(plans), ddof 1), "positive" (plans with a positive difference)}],
+    "final_sign", "settled_s"}: ``settled_s`` the earliest row time from which every later row's
+    mean has the final row's sign beyond 2 se (None where the final row is inside its scatter).
+    ConfigError with fewer than 3 common plans."""
+    def at(d):
+        out = {}
+        for r in runs:
+            x = r["design"]
+            if np.allclose((x["speed_rpm"], x["gap_mm"], x["angle_deg"]), d, atol=1e-6):
+                out[int(x["plan"])] = r
+        return out
+    hp, hm = at(plus), at(minus)
+    common = sorted(set(hp) & set(hm))
+    if len(common) < 3:
+        raise ConfigError(f"runs: need >= 3 common plans at {list(plus)} and {list(minus)}, got {common}")
+    series = [(_remainder(hp[p]), _remainder(hm[p])) for p in common]
+    if times is None:
+        t_in = max(max(a[0][a[2]], b[0][b[2]]) for a, b in series)
+        t_end = min(min(a[0][-1], b[0][-1]) for a, b in series)
+        times = np.arange(np.ceil(t_in / 0.05) * 0.05, t_end + 1e-9, 0.05)
+        if times[-1] < t_end - 1e-6:
+            times = np.append(times, t_end)           # the runs' (common) end: G1's own time
+    times = np.asarray(times, float)
+    D = np.array([1e3 * (np.interp(times, a[0], a[1]) - np.interp(times, b[0], b[1])) for a, b in series])
+    mean, se = D.mean(0), D.std(0, ddof=1) / math.sqrt(len(common))
+    rows = [{"t": float(t), "mean": float(m), "se": float(e), "positive": int((D[:, i] > 0).sum())}
+            for i, (t, m, e) in enumerate(zip(times, mean, se))]
+    sign = float(np.sign(mean[-1])) if abs(mean[-1]) > 2 * se[-1] else 0.0
+    settled = None
+    if sign:
+        ok = (np.sign(mean) == sign) & (np.abs(mean) > 2 * se)
+        i = len(ok)
+        while i > 0 and ok[i - 1]:
+            i -= 1
+        settled = float(times[i])
+    return {"plus": [float(v) for v in plus], "minus": [float(v) for v in minus], "plans": common, "rows": rows,
+            "final_sign": sign, "settled_s": settled}
+
+
 #: window lengths (s) of ``window_length_check``: from the full runs' series spacing (5 ms) up
 WINDOW_LENGTHS = (0.005, 0.01, 0.025, 0.05, 0.1, 0.2)
 
@@ -1458,7 +1507,7 @@ def sieving_rate_check(results, runs, scale: float | None = None, measure=damage
 
 #: Issue 12 section 3: the full-run central-difference steps (r/min, mm, deg).
 #: the full runs' designs along each factor through the centre (the sign check's and Table 8's levels)
-PROFILE_LEVELS = {"A": (70.0, 100.0, 110.0, 120.0, 150.0), "B": (1.0, 2.5, 3.0, 3.5, 5.0), "C": (0.0, 3.0, 5.0, 7.0, 10.0)}
+PROFILE_LEVELS = {"A": (70.0, 90.0, 100.0, 110.0, 120.0, 130.0, 150.0), "B": (1.0, 2.5, 3.0, 3.5, 5.0), "C": (0.0, 3.0, 5.0, 7.0, 10.0)}
 
 
 def factor_profiles(hard_at=hard_outcomes, centre=(110.0, 3.0, 5.0), levels=PROFILE_LEVELS) -> dict:
