@@ -1,7 +1,7 @@
 """The device window on the production slice at one design: anchor, gradient, AD against FD, costs.
 
     python -m experiments.window_production --design 110,3,5 [--anchor] [--horizons 50] [--plans 3]
-        [--seed 0] [--fd-step 1e-4] [--costs] [--out experiments/results/window/production_A110_B3_C5.json]
+        [--seed 0] [--fd-step 1e-4] [--costs] [--warmup-time T] [--out experiments/results/window/production_A110_B3_C5.json]
 
 Builds the production slice (``jaxdem.device.window.device_window``, float64: warm-up to the end
 of the feed + 0.05 s, then K snapshots over one blade interval) at ``--design`` and records, as
@@ -42,6 +42,9 @@ def main(argv=None) -> int:
     ap.add_argument("--anchor-file", default=None,
                     help="where --anchor writes the scales and where the window reads them otherwise "
                          "(default experiments/results/window/anchor.json, the optimiser's)")
+    ap.add_argument("--warmup-time", type=float, default=None,
+                    help="s of machine time before the snapshots (default: the feed time + 0.05 s, "
+                         "window.device_window); later warm-ups put the windows in the run's tail")
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
@@ -64,8 +67,12 @@ def main(argv=None) -> int:
         raise ConfigError(f"--anchor-file: {anchor_path} is not a file (write one with --anchor first)")
     scales, scales_source = ((1.0, 1.0), "anchored here") if args.anchor else \
         W.load_scales(None if args.anchor_file is None else anchor_path)
-    win = W.device_window(design, plans=K, seed=args.seed, measure_cost=False, scales=scales)
+    if args.warmup_time is not None and not 0.0 < args.warmup_time < 1.0:
+        raise ConfigError(f"--warmup-time: must lie in (0, 1) s (the full run's length), got {args.warmup_time}")
+    win = W.device_window(design, plans=K, seed=args.seed, measure_cost=False, scales=scales,
+                          warmup_time=args.warmup_time)
     res = {"design": design, "plans": K, "seed": args.seed, "horizon": int(win.config.horizon),
+           "warmup_time_s": args.warmup_time,
            "spheres": int(win.sep.state.particles.capacity), "dt_s": float(win.sep.system.dt),
            "snapshot_time_s": np.asarray(win.snapshots.machine_time).tolist(),
            "wall_s": {"build_and_snapshots": time.perf_counter() - t0}}
