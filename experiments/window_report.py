@@ -117,13 +117,14 @@ def _remainder_lines(sa, runs) -> dict:
                                    f"{'/'.join(f'{v:g}' for v in pairs[f]['minus'])} ({len(pairs[f]['plans'])} plans)"
                                    for f in names) + " |",
          "|---|" + "---|" * len(names)]
-    times = sorted({round(r["t"], 6) for f in names for r in pairs[f]["rows"]})
+    cell = lambda f, r: "" if r is None else f"{r['mean']:+.2f} ({r['se']:.2f}) {r['positive']}/{len(pairs[f]['plans'])}"
+    times = sorted({round(r["t"], 6) for f in names for r in pairs[f]["rows"][:-1]})
     for t in times:
-        cells = []
-        for f in names:
-            r = next((r for r in pairs[f]["rows"] if abs(r["t"] - t) < 1e-6), None)
-            cells.append("" if r is None else f"{r['mean']:+.2f} ({r['se']:.2f}) {r['positive']}/{len(pairs[f]['plans'])}")
-        L.append(f"| {t:.2f} | " + " | ".join(cells) + " |")
+        L.append(f"| {t:.2f} | " + " | ".join(cell(f, next((r for r in pairs[f]["rows"][:-1] if abs(r["t"] - t) < 1e-6),
+                                                           None)) for f in names) + " |")
+    ends = [pairs[f]["rows"][-1]["t"] for f in names]
+    L.append(f"| end ({min(ends):.3f}{'' if max(ends) - min(ends) < 5e-4 else f'-{max(ends):.3f}'}) | "
+             + " | ".join(cell(f, pairs[f]["rows"][-1]) for f in names) + " |")
     says = []
     for f in names:
         p = pairs[f]
@@ -141,6 +142,45 @@ def _remainder_lines(sa, runs) -> dict:
                        f"{min(early, key=lambda r: -abs(r['mean']))['t']:.2f} s)" if early else ""))
     L += ["", "; ".join(says) + "."]
     return {"lines": L, "pairs": pairs}
+
+
+def _tail_lines(d: Path, early, sa, rsm) -> dict:
+    """The section on windows late in the run (``late/production_*.json``, ``window_production
+    --warmup-time``) beside the early ones (the sign check's records): the direct effect on ln k
+    and ln hbar (``window.log_rate_gradients``), judged against minus the full runs' G1 FD and
+    their expected G2's (the sign check ``sa``) and against the RSM gradient (``rsm``)."""
+    from jaxdem.device.window import log_rate_gradients, sign_verdict
+    late = [json.loads(p.read_text()) for p in sorted((d / "late").glob("production_*.json"))]
+    late = [r for r in late if r["design"] == list(sa["design"]) and any(
+        int(h["horizon"]) == sa["horizon"] for h in r.get("horizons") or [])]
+    if not late:
+        return {"lines": [], "summary": None}
+    groups = {"early": log_rate_gradients(early)}
+    for t in sorted({r.get("warmup_time_s") for r in late}, key=lambda v: (v is None, v)):
+        groups[f"late {t:g} s"] = log_rate_gradients([r for r in late if r.get("warmup_time_s") == t])
+    L = ["", "### Windows in the run's tail: the direct effect late in the run", "",
+         "The window's direct effect on the logs of its rates (`window.log_rate_gradients`, per coded unit, H = "
+         f"{sa['horizon']}) from the sign check's warm-ups (early) and from warm-ups run on to a later machine time "
+         "(`python -m experiments.window_production --warmup-time T --seed S --horizons "
+         f"{sa['horizon']} --fd-step 0 --out {d}/late/...`); ln k against minus the full runs' G1 (FD of the sign "
+         "check, then the RSM gradient), ln hbar against their expected G2.", "",
+         "| windows | warm-ups (plans) | snapshot times (s) | factor | d ln k (se): vs -G1 FD; vs -G1 RSM | "
+         "d ln hbar (se): vs G2 FD; vs G2 RSM |", "|---|---|---|---|---|---|"]
+    for name, g in groups.items():
+        for f, v in g["factors"].items():
+            fac, rf = sa["factors"].get(f, {}), rsm["factors"].get(f, {})
+            g2 = "G2_expected" if "G2_expected" in fac else "G2"
+            cell = lambda q, s_, ref, rr: (
+                f"{_g(v[q])} ({_g(v[q + '_se'])}): "
+                + (sign_verdict(s_ * v[q], v[q + "_se"], ref["fd"], ref["fd_se"], ("window", "full runs"))
+                   if ref and ref.get("fd") is not None else "no full runs") + "; "
+                + (sign_verdict(s_ * v[q], v[q + "_se"], rr["rsm"], rr["rsm_se"], ("window", "RSM")) if rr else "no RSM"))
+            span = g["snapshot_time_s"]
+            L.append(f"| {name} | {g['records']} ({', '.join(str(x) for x in g['seeds'])}) | "
+                     + ("n/a" if span is None else f"{span[0]:.3f}-{span[1]:.3f}") + f" | {f} | "
+                     + cell("ln_k", -1, fac.get("G1"), rf.get("G1")) + " | "
+                     + cell("ln_hbar", 1, fac.get(g2), rf.get(g2) or rf.get("G2")) + " |")
+    return {"lines": L, "summary": groups}
 
 
 def _rsm_gradient_lines(surf, sa, summaries, args) -> dict:
@@ -403,6 +443,9 @@ def main(argv=None) -> int:
             rg = _rsm_gradient_lines(surf, sa, relax["summaries"], args)
             L += rg["lines"]
             summary_extra["rsm_gradient"] = {"surface": rg["check"], "every_run": rg["every_run"]}
+            tail = _tail_lines(d, [centre] + extra, sa, rg["check"])
+            L += tail["lines"]
+            summary_extra["tail_windows"] = tail["summary"]
         if centre.get("cost"):
             c = centre["cost"]
             mem = c.get("memory", {})

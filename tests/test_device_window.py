@@ -665,6 +665,34 @@ def test_remainder_difference_pairs_plans_and_finds_when_the_sign_settles():
         W.remainder_difference(runs[:2] + runs[4:6], (120.0, 3.0, 5.0), (100.0, 3.0, 5.0))
 
 
+def test_log_rate_gradients_divide_by_the_rate_and_pool_warm_ups():
+    """log_rate_gradients on constructed horizon rows: d ln q / dx = J_q / q per snapshot, the
+    record means pooled over >= 3 warm-ups with se = sd / sqrt(records), over snapshots with fewer,
+    and mismatched records are refused."""
+    def rec(seed, k, dk):
+        vals = [[kk, 2.0, 1.0, 1.0] for kk in k]
+        jac = [[[d, 0.0, 0.0], [0.2, -4.0, 0.1], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]] for d in dk]
+        return {"design": [110.0, 3.0, 5.0], "horizon": 50, "seed": seed, "snapshot_time_s": [0.8 + 0.01 * seed, 0.9],
+                "horizons": [{"horizon": 50, "quantities": ["k", "hbar", "G1", "G2"], "values": vals, "jacobians": jac}]}
+    recs = [rec(0, [4.0, 8.0], [-4.0, -8.0]), rec(1, [5.0, 5.0], [-10.0, -5.0]), rec(2, [2.0, 4.0], [-1.0, -2.0])]
+    out = W.log_rate_gradients(recs)
+    means = [-1.0, -1.5, -0.5]
+    assert out["se_basis"] == "warm-ups" and out["snapshots"] == 6 and out["snapshot_time_s"] == [0.8, 0.9]
+    assert out["factors"]["A"]["ln_k"] == pytest.approx(-1.0)
+    assert out["factors"]["A"]["ln_k_se"] == pytest.approx(np.std(means, ddof=1) / np.sqrt(3))
+    assert out["factors"]["B"]["ln_hbar"] == pytest.approx(-2.0) and out["factors"]["B"]["ln_hbar_se"] == pytest.approx(0.0)
+    two = W.log_rate_gradients(recs[:2])
+    per = [-1.0, -1.0, -2.0, -1.0]
+    assert two["se_basis"] == "snapshots" and two["factors"]["A"]["ln_k"] == pytest.approx(np.mean(per))
+    assert two["factors"]["A"]["ln_k_se"] == pytest.approx(np.std(per, ddof=1) / 2)
+    bad = rec(3, [1.0], [1.0])
+    bad["horizon"] = 100
+    with pytest.raises(ConfigError, match="need one design and horizon"):
+        W.log_rate_gradients(recs + [bad])
+    with pytest.raises(ConfigError, match="need at least one"):
+        W.log_rate_gradients([])
+
+
 def test_sign_agreement_fd_scaling_se_and_verdicts():
     """Central FD of constructed full runs at the centre +- (10 r/min, 0.5 mm, 2 deg): per coded
     unit fd = (mean+ - mean-) / (2 step) * half range (A: 40/20 = 2, B: 2/1 = 2, C: 5/4 = 1.25),

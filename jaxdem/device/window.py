@@ -192,7 +192,7 @@ __all__ = ["Protocol", "WindowConfig", "Snapshots", "DeviceWindow", "design_from
            "surrogate_responses", "window_rates", "free_factor", "screen_band", "sliding_speed", "seed_hazard",
            "collect_snapshots", "common_neighbours", "scale_rates", "solve_scales", "hard_outcomes", "load_scales", "tracking",
            "ANCHOR_PATH", "rewarm_drift", "bottom_case", "make_window", "make_objective", "device_window",
-           "gradient_statistics", "horizon_study", "relaxation", "relaxation_summary", "rsm_gradient_check", "remainder_difference", "RATES", "RELAXATION_REFERENCES", "mean_responses", "delta_pseudo_values", "DEFAULT_MODE", "DEFAULT_BAND_WIDTH",
+           "gradient_statistics", "horizon_study", "relaxation", "relaxation_summary", "rsm_gradient_check", "remainder_difference", "log_rate_gradients", "RATES", "RELAXATION_REFERENCES", "mean_responses", "delta_pseudo_values", "DEFAULT_MODE", "DEFAULT_BAND_WIDTH",
            "DEFAULT_BOND_SMOOTH", "RESPONSES"]
 
 #: Response order of the window (the scalarisation's names).
@@ -1507,7 +1507,7 @@ def sieving_rate_check(results, runs, scale: float | None = None, measure=damage
 
 #: Issue 12 section 3: the full-run central-difference steps (r/min, mm, deg).
 #: the full runs' designs along each factor through the centre (the sign check's and Table 8's levels)
-PROFILE_LEVELS = {"A": (70.0, 90.0, 100.0, 110.0, 120.0, 130.0, 150.0), "B": (1.0, 2.5, 3.0, 3.5, 5.0), "C": (0.0, 3.0, 5.0, 7.0, 10.0)}
+PROFILE_LEVELS = {"A": (70.0, 100.0, 110.0, 120.0, 150.0), "B": (1.0, 2.5, 3.0, 3.5, 5.0), "C": (0.0, 3.0, 5.0, 7.0, 10.0)}
 
 
 def factor_profiles(hard_at=hard_outcomes, centre=(110.0, 3.0, 5.0), levels=PROFILE_LEVELS) -> dict:
@@ -1621,6 +1621,48 @@ def sign_agreement(records, hard_at=hard_outcomes, steps=SIGN_STEPS) -> dict:
             fac[q] = cell
         out["factors"][f] = fac
     return out
+
+
+def log_rate_gradients(records) -> dict:
+    """The window's direct effect on the logs of its rates, d ln k / dx and d ln hbar / dx per
+    coded unit, from :func:`gradient_statistics` rows (``experiments.window_production`` records
+    at one design and horizon, each its own warm-up; ``quantities`` k, hbar first): per snapshot
+    J_q / q, averaged over each record's snapshots; with >= 3 records the mean of the record
+    means, se = sd / sqrt(records) (ddof 1), else the mean over all snapshots with se = sd /
+    sqrt(snapshots). The log does not saturate where the protocol model's G1 does (a window late
+    in a run, most flesh gone). Returns {"design", "horizon", "records", "snapshots", "se_basis",
+    "snapshot_time_s": [min, max] over the records, "factors": {f: {"ln_k", "ln_k_se", "ln_hbar",
+    "ln_hbar_se"}}}."""
+    from design.optimise import RANGES
+    records = [records] if isinstance(records, Mapping) else list(records)
+    if not records:
+        raise ConfigError("records: need at least one window_production record")
+    x0, H = records[0]["design"], int(records[0]["horizon"])
+    per = []
+    for r in records:
+        if not np.allclose(r["design"], x0) or int(r["horizon"]) != H:
+            raise ConfigError(f"records: need one design and horizon, got {r['design']}, {r['horizon']} and {x0}, {H}")
+        row = next((h for h in r.get("horizons") or [] if int(h["horizon"]) == H), None)
+        if row is None or not row.get("jacobians"):
+            raise ConfigError(f"record: no horizon study with jacobians at H = {H} (seed {r.get('seed')})")
+        q, J = np.asarray(row["values"], float), np.asarray(row["jacobians"], float)   # (S, 4), (S, 4, 3)
+        per.append(J[:, :2, :] / q[:, :2, None])                                        # (S, 2, 3)
+    S = sum(len(p) for p in per)
+    if len(per) >= 3:
+        means = np.stack([p.mean(0) for p in per])
+        m, se, basis = means.mean(0), means.std(0, ddof=1) / math.sqrt(len(per)), "warm-ups"
+    else:
+        allp = np.concatenate(per)
+        m = allp.mean(0)
+        se = allp.std(0, ddof=1) / math.sqrt(S) if S > 1 else np.full(m.shape, np.nan)
+        basis = "snapshots"
+    times = [t for r in records for t in r.get("snapshot_time_s") or []]
+    return {"design": list(x0), "horizon": H, "records": len(per), "snapshots": S, "se_basis": basis,
+            "seeds": [r.get("seed") for r in records],
+            "snapshot_time_s": [float(min(times)), float(max(times))] if times else None,
+            "factors": {f: {"ln_k": float(m[0, i]), "ln_k_se": _finite_or_none(se[0, i]),
+                            "ln_hbar": float(m[1, i]), "ln_hbar_se": _finite_or_none(se[1, i])}
+                        for i, f in enumerate(RANGES)}}
 
 
 def rsm_gradient_check(table, sign, relaxed=None) -> dict:
