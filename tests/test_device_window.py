@@ -805,6 +805,10 @@ def test_window_production_names_a_missing_anchor_file(tmp_path):
     from experiments import window_production
     with pytest.raises(ConfigError, match="--anchor-file"):
         window_production.main(["--anchor-file", str(tmp_path / "none.json"), "--out", str(tmp_path / "o.json")])
+    for bad in ("1.5", "0", "-0.1"):
+        with pytest.raises(ConfigError, match=r"--warmup-time: must lie in \(0, 1\) s"):
+            window_production.main(["--warmup-time", bad, "--out", str(tmp_path / "o.json")])
+    assert not (tmp_path / "o.json").exists()
 
 
 def _bursty_run(design, k, g1, rng, period=0.05):
