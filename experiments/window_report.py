@@ -180,6 +180,17 @@ def _tail_lines(d: Path, early, sa, rsm) -> dict:
                      + ("n/a" if span is None else f"{span[0]:.3f}-{span[1]:.3f}") + f" | {f} | "
                      + cell("ln_k", -1, fac.get("G1"), rf.get("G1")) + " | "
                      + cell("ln_hbar", 1, fac.get(g2), rf.get(g2) or rf.get("G2")) + " |")
+    tallies = []
+    for name, g in groups.items():
+        vs = []
+        for f, v in g["factors"].items():
+            fac = sa["factors"].get(f, {})
+            g2 = "G2_expected" if "G2_expected" in fac else "G2"
+            for q, s_, ref in (("ln_k", -1, fac.get("G1")), ("ln_hbar", 1, fac.get(g2))):
+                if ref and ref.get("fd") is not None:
+                    vs.append(sign_verdict(s_ * v[q], v[q + "_se"], ref["fd"], ref["fd_se"], ("window", "full runs")))
+        tallies.append(f"{name}: " + (", ".join(f"{v} {vs.count(v)}" for v in sorted(set(vs))) or "none"))
+    L += ["", "Verdicts against the full runs' central differences, " + "; ".join(tallies) + "."]
     return {"lines": L, "summary": groups}
 
 
