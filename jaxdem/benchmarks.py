@@ -168,7 +168,39 @@ def batch_section(files: dict) -> str:
 
 
 # name: (main file, renderer of it and its ``<stem>_*.json`` siblings) or (glob, renderer of all matches)
+def scaling_section(files: dict) -> str:
+    """O(N) on one code version: the drum at several N (``scaling/drum_*.json``, jaxdem only,
+    run one after the other in one shell command), time per particle-step and its spread."""
+    lines = ["The drum case and protocol of the section above, jaxdem only, every N in one shell command on one "
+             "version of the code (so the figures compare; the table above mixes invocations of different dates):", "",
+             "    python -m experiments.bench_drum --n 5000 --json --out experiments/results/bench/scaling/drum_5000.json; \\",
+             "    python -m experiments.bench_drum --n 80000 --json --out experiments/results/bench/scaling/drum_80000.json",
+             "",
+             "| file | N | drum length (m) | protocol (settle/spin/timed) | particle-steps/s | ns per particle-step | "
+             "contacts per particle (timed) | list width K | settle + spin (s) | host peak RSS (MiB) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    rows = sorted(files.items(), key=lambda kv: kv[1]["jaxdem"]["N"])
+    for name, d in rows:
+        j, pr = d["jaxdem"], d["protocol"]
+        lines.append(f"| {name} | {j['N']} | {j['drum_length_m']:g} | {pr['settle']} / {pr['spin']} / {pr['timed']} | "
+                     f"{_g(j['particle_steps_per_s'])} | {1e9 / j['particle_steps_per_s']:.0f} | "
+                     f"{j['contacts_per_particle']:.2f} | {j['neighbour_width']} | {j['settle_s'] + j['spin_s']:.0f} | "
+                     f"{j.get('host_peak_rss_MiB', float('nan')):.0f} |")
+    per = {d["jaxdem"]["N"]: 1e9 / d["jaxdem"]["particle_steps_per_s"] for _, d in rows}
+    if len(per) > 1:
+        lo, hi = min(per.values()), max(per.values())
+        ok = hi / lo - 1 <= 0.30
+        lines += ["", f"The largest time per particle-step is {100 * (hi / lo - 1):.0f} % above the smallest: issue 13's "
+                  f"O(N) goal (within 30 %) is {'met' if ok else 'not met'} over N = "
+                  + ", ".join(str(n) for n in sorted(per)) + "."]
+    for name, d in rows:
+        if d.get("note"):
+            lines += ["", f"{name}: {d['note']}."]
+    return "\n".join(lines)
+
+
 SECTIONS = {"device": ("device_slice.json", device_section), "drum": ("drum_*.json", drum_section),
+            "scaling": ("scaling/drum_*.json", scaling_section),
             "gradient": ("gradient_*.json", gradient_section), "batch": ("batch_*.json", batch_section)}
 
 

@@ -107,3 +107,20 @@ def test_batch_rows_give_both_speeds_and_their_ratio():
     out = batch_section({"batch_5000.json": d})
     assert "| batch_5000.json | 5000 | 2 (90, 130) | 1000 | 2 | 4e+05 | 3e+05 | 0.75 | 2e-07 |" in out
     assert "batch_5000.json: idle machine" in out
+
+
+def test_scaling_section_compares_one_code_version_and_judges_the_30_percent_goal(tmp_path):
+    """scaling/drum_*.json: rows by N, ns per particle-step, and the spread judged against 30 %."""
+    (tmp_path / "scaling").mkdir()
+    d5, d80 = _drum(5000, 8.0e5, None, None), _drum(80000, 6.4e5, None, None)
+    for d, length in ((d5, 0.014), (d80, 0.224)):
+        d["jaxdem"].update(drum_length_m=length, neighbour_width=33, settle_s=90.0, spin_s=60.0, host_peak_rss_MiB=1400.0)
+    (tmp_path / "scaling" / "drum_80000.json").write_text(json.dumps(d80))
+    (tmp_path / "scaling" / "drum_5000.json").write_text(json.dumps(d5))
+    out = bench_report.render("# B\n", tmp_path)
+    assert "generated:scaling" in out and out.index("| drum_5000.json | 5000 |") < out.index("| drum_80000.json | 80000 |")
+    assert "| 8e+05 | 1250 |" in out and "| 6.4e+05 | 1562 |" in out
+    assert "25 % above the smallest: issue 13's O(N) goal (within 30 %) is met over N = 5000, 80000" in out
+    d80["jaxdem"]["particle_steps_per_s"] = 5.0e5                       # 2000 ns: 60 % above
+    (tmp_path / "scaling" / "drum_80000.json").write_text(json.dumps(d80))
+    assert "60 % above the smallest: issue 13's O(N) goal (within 30 %) is not met" in bench_report.render(out, tmp_path)
