@@ -6,8 +6,8 @@
 Each run file is written by ``experiments.separator --out RUN.h5 --snapshot-every 0.05``; the
 JSON holds, per run and snapshot, the flesh and seed spheres within 0.5 mm of the screen, the
 flesh among them over a hole, and the flesh in radial bands and the seed bed's depth (``jaxdem.device.io.screen_layer``), and where each
-kind lies about the axis: depth percentiles, share above the axis, tangential speed
-(``jaxdem.device.io.bed_distribution``, key ``bed``);
+kind lies about the axis: depth percentiles, share above the axis, tangential speed, share turning
+with the roller (``jaxdem.device.io.bed_distribution``, key ``bed``);
 ``--merge`` keeps the runs already in the file.
 """
 from __future__ import annotations
@@ -34,13 +34,15 @@ def main(argv=None) -> int:
         snaps = dio.read_snapshots(p)
         meta = dio.read_meta(p)
         out = meta.get("outcomes", {})
+        rpm = (meta.get("design") or {}).get("speed_rpm")
+        omega = None if rpm is None else rpm * 2.0 * math.pi / 60.0
         doc[Path(p).stem] = {"config": a.config, "design": meta.get("design"),
                              "pulp_drain_m": meta.get("config", {}).get("pulp_drain"),
                              # strict JSON: an outcome the run could not define (NaN in the file) is null
                              "outcomes": {k: (v if isinstance(v, (int, float)) and math.isfinite(v) else None)
                                           for k, v in ((k, out.get(k)) for k in ("G1", "G2", "G1_product", "G1_outlet"))},
                              "snapshots": [dio.screen_layer(s, dims) for s in snaps],
-                             "bed": [dio.bed_distribution(s, dims) for s in snaps]}
+                             "bed": [dio.bed_distribution(s, dims, omega) for s in snaps]}
     if a.merge and a.out and Path(a.out).exists():
         doc = {**json.loads(Path(a.out).read_text()), **doc}
     text = json.dumps(doc, indent=1, allow_nan=False)

@@ -144,6 +144,52 @@ def _remainder_lines(sa, runs) -> dict:
     return {"lines": L, "pairs": pairs}
 
 
+def _tail_layer_lines(d: Path) -> dict:
+    """Where the runs' last flesh is (``window.tail_layer`` on ``d/tail_layer_*.json``,
+    ``experiments.screen_layer`` on the runs' HDF5 snapshots)."""
+    from jaxdem.device.separator import PRODUCTION
+    from jaxdem.device.window import tail_layer
+    files = sorted(d.glob("tail_layer_*.json"))
+    if not files:
+        return {"lines": [], "summary": None}
+    doc = {}
+    for p in files:
+        doc.update(json.loads(p.read_text()))
+    tl = tail_layer(doc)
+    dims = PRODUCTION.dims
+    cell = lambda r, q, nd=2: "n/a" if r.get(q) is None else (
+        f"{r[q]:.{nd}f}" + ("" if r.get(q + "_se") is None else f" ({r[q + '_se']:.{nd}f})"))
+    L = ["", "### Where the last flesh is", "",
+         f"From the runs' snapshots (every 0.05 s) at t >= {tl['t_min']:g} s: `python -m experiments.screen_layer RUN.h5 ... "
+         f"--out {d}/tail_layer_NAME.json` on runs written with `experiments.separator --out RUN.h5 --snapshot-every 0.05` "
+         "(`window.tail_layer`: each run's late snapshots averaged, then mean (se) over the runs). Depth is the centres' "
+         f"distance inside the screen; the scrapers' pads span {1e3 * dims.pad_height:g} mm inward from the gap B; a sphere "
+         "turns with the roller when its angular rate is within 10 % of the roller's.", "",
+         "| design A/B/C | runs (plans) | flesh spheres left | flesh depth p10 / p50 / p90 (mm) | drain depth (mm) | "
+         "flesh within 10 mm of the screen | flesh turning with the roller | seeds turning with the roller |",
+         "|---|---|---|---|---|---|---|---|"]
+    for r in tl["designs"]:
+        L.append(f"| {'/'.join(f'{v:g}' for v in r['design'])} | {r['runs']} ({', '.join(str(p) for p in r['plans'])}) | "
+                 f"{cell(r, 'flesh_left', 1)} | {cell(r, 'flesh_depth_p10_mm', 1)} / {cell(r, 'flesh_depth_p50_mm', 1)} / "
+                 f"{cell(r, 'flesh_depth_p90_mm', 1)} | {cell(r, 'drain_depth_mm', 1)} | {cell(r, 'flesh_within_10mm_share')} | "
+                 f"{cell(r, 'flesh_co_rotating_share')} | {cell(r, 'seed_co_rotating_share')} |")
+    if len(tl["designs"]) >= 2:
+        lo, hi = tl["designs"][0], tl["designs"][-1]
+        q = "flesh_co_rotating_share"
+        if None not in (lo.get(q), hi.get(q), lo.get(q + "_se"), hi.get(q + "_se")):
+            diff, se = hi[q] - lo[q], (lo[q + "_se"] ** 2 + hi[q + "_se"] ** 2) ** 0.5
+            deeper = [r for r in tl["designs"] if None not in (r.get("flesh_depth_p10_mm"), r.get("drain_depth_mm"))
+                      and r["flesh_depth_p10_mm"] > r["drain_depth_mm"]]
+            L += ["", f"The share of the last flesh turning with the roller at {'/'.join(f'{v:g}' for v in hi['design'])} "
+                  f"minus at {'/'.join(f'{v:g}' for v in lo['design'])}: {diff:+.2f} ({se:.2f}), "
+                  + ("beyond" if abs(diff) > 2 * se else "inside") + " twice its se. "
+                  + (("Designs whose last flesh lies, to its 10th percentile, deeper than the drain depth (out of the "
+                      "sieve's reach in this model): " + ", ".join('/'.join(f'{v:g}' for v in r['design'])
+                                                                              for r in deeper) + ".")
+                     if deeper else "At every design some of the last flesh lies within the drain depth.")]
+    return {"lines": L, "summary": tl}
+
+
 def _tail_lines(d: Path, early, sa, rsm) -> dict:
     """The section on windows late in the run (``late/production_*.json``, ``window_production
     --warmup-time``) beside the early ones (the sign check's records): the direct effect on ln k
@@ -435,6 +481,9 @@ def main(argv=None) -> int:
             rd = _remainder_lines(sa, [] if model is None else device_report._at_model(runs_all, model))
             L += rd["lines"]
             summary_extra["remainder_difference"] = rd["pairs"]
+            tl = _tail_layer_lines(d)
+            L += tl["lines"]
+            summary_extra["tail_layer"] = tl["summary"]
             relax = _relaxation_lines(d, centre["design"], sa)
             L += relax["lines"]
             summary_extra["relaxation"] = relax["summaries"]

@@ -69,6 +69,13 @@ def test_bed_distribution_of_constructed_spheres():
     assert abs(s["depth_p50_mm"] - 30.0) < 1e-9
     empty = dio.bed_distribution(dict(snap, kind=np.ones(5, int)), DIMS)["seed"]
     assert empty["count"] == 0 and empty["depth_p50_mm"] is None and empty["tangential_speed_p50_m_s"] is None
+    assert "co_rotating_share" not in f
+    # a roller turning so that the first flesh sphere (v_t 1 m/s at rho = R_s - 2 mm) moves with it;
+    # the second (same v_t, 2 mm deeper) is 1.4 % off its rate, the third 3x, the fourth backwards
+    rho0 = DIMS.screen_radius - 2e-3
+    b = dio.bed_distribution(snap, DIMS, omega=1.0 / rho0)
+    assert b["flesh"]["co_rotating_share"] == 0.5 and b["seed"]["co_rotating_share"] == 0.0
+    assert dio.bed_distribution(dict(snap, kind=np.ones(5, int)), DIMS, omega=1.0)["seed"]["co_rotating_share"] is None
 
 
 def test_axial_profile_of_constructed_spheres():

@@ -693,6 +693,36 @@ def test_log_rate_gradients_divide_by_the_rate_and_pool_warm_ups():
         W.log_rate_gradients([])
 
 
+def test_tail_layer_averages_late_snapshots_per_run_then_over_runs():
+    """tail_layer on a constructed screen_layer document: snapshots before t_min are left out,
+    each run's late snapshots are averaged, then the runs of a design (mean, se over runs), a
+    snapshot without flesh adds nothing to the flesh's shares, and a document written before
+    the co-rotation share is refused."""
+    def snap(t, n, within, co, seed_co, depth):
+        lay = {"time_s": t, "flesh_within_10mm": within}
+        bed = {"time_s": t, "flesh": {"count": n, "depth_p10_mm": depth - 2 if n else None, "depth_p50_mm": depth if n else None,
+                                      "depth_p90_mm": depth + 2 if n else None, "co_rotating_share": co if n else None},
+               "seed": {"count": 10, "co_rotating_share": seed_co}}
+        return lay, bed
+    def run(speed, plan, snaps):
+        return {"design": {"speed_rpm": speed, "gap_mm": 3.0, "angle_deg": 5.0, "plan": plan},
+                "snapshots": [a for a, _ in snaps], "bed": [b for _, b in snaps]}
+    doc = {"a": run(120.0, 0, [snap(0.5, 90, 0, 0.0, 0.0, 5.0), snap(0.9, 40, 4, 0.8, 0.7, 16.0), snap(1.0, 20, 0, 1.0, 0.7, 18.0)]),
+           "b": run(120.0, 1, [snap(0.9, 60, 6, 0.9, 0.8, 17.0), snap(1.0, 0, 0, None, 0.8, None)]),
+           "c": run(100.0, 0, [snap(0.95, 10, 5, 0.5, 0.5, 12.0)])}
+    out = W.tail_layer(doc, t_min=0.85)
+    d100, d120 = out["designs"]
+    assert d100["design"] == [100.0, 3.0, 5.0] and d100["runs"] == 1 and d100["flesh_left_se"] is None
+    assert d120["plans"] == [0, 1] and d120["flesh_left"] == pytest.approx(np.mean([30.0, 30.0]))
+    assert d120["flesh_co_rotating_share"] == pytest.approx(np.mean([0.9, 0.9]))        # run a: (0.8 + 1.0) / 2
+    assert d120["flesh_within_10mm_share"] == pytest.approx(np.mean([0.05, 0.1]))       # run a: (0.1 + 0) / 2
+    assert d120["flesh_depth_p50_mm"] == pytest.approx(np.mean([17.0, 17.0]))
+    assert d120["seed_co_rotating_share_se"] == pytest.approx(np.std([0.7, 0.8], ddof=1) / np.sqrt(2))
+    del doc["c"]["bed"][0]["flesh"]["co_rotating_share"]
+    with pytest.raises(ConfigError, match="no co_rotating_share"):
+        W.tail_layer(doc)
+
+
 def test_sign_agreement_fd_scaling_se_and_verdicts():
     """Central FD of constructed full runs at the centre +- (10 r/min, 0.5 mm, 2 deg): per coded
     unit fd = (mean+ - mean-) / (2 step) * half range (A: 40/20 = 2, B: 2/1 = 2, C: 5/4 = 1.25),

@@ -58,13 +58,15 @@ def screen_layer(snap: dict, dims, within: float = 0.5e-3) -> dict:
                for q in (50, 90)}}
 
 
-def bed_distribution(snap: dict, dims) -> dict:
+def bed_distribution(snap: dict, dims, omega: float | None = None) -> dict:
     """Where each kind of sphere is in one snapshot, about the drum axis (x): per kind ("flesh",
     "seed"), the count, the depth of the centres inside the screen (R_s - rho, mm: 10th, 50th,
     90th percentile), the share above the axis (z > 0: carried over the top against gravity,
     which is -z), and the median tangential speed (m/s, positive along +theta about +x,
-    theta = atan2(z, y)). Shapes: pos, velocity (n, 3), kind (n,) (0 seed, 1 flesh). Percentiles
-    and speeds are None for a kind with no sphere."""
+    theta = atan2(z, y)); with the roller's ``omega`` (rad/s, > 0) the share turning with it,
+    |v_t / (omega rho) - 1| < 0.1 (carried on the scrapers or by the bed at the roller's rate).
+    Shapes: pos, velocity (n, 3), kind (n,) (0 seed, 1 flesh). Percentiles, speeds and shares
+    are None for a kind with no sphere."""
     pos, kind = np.asarray(snap["pos"]), np.asarray(snap["kind"])
     vel = np.asarray(snap["velocity"])
     rho = np.hypot(pos[:, 1], pos[:, 2])
@@ -78,6 +80,9 @@ def bed_distribution(snap: dict, dims) -> dict:
                      **{f"depth_p{q}_mm": (float(np.percentile(depth, q)) if m.any() else None) for q in (10, 50, 90)},
                      "above_axis_share": float(np.mean(pos[m, 2] > 0)) if m.any() else None,
                      "tangential_speed_p50_m_s": float(np.median(v_t[m])) if m.any() else None}
+        if omega is not None:
+            rate = v_t[m] / (omega * safe[m])
+            out[name]["co_rotating_share"] = float(np.mean(np.abs(rate - 1.0) < 0.1)) if m.any() else None
     return out
 
 

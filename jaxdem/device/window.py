@@ -192,7 +192,7 @@ __all__ = ["Protocol", "WindowConfig", "Snapshots", "DeviceWindow", "design_from
            "surrogate_responses", "window_rates", "free_factor", "screen_band", "sliding_speed", "seed_hazard",
            "collect_snapshots", "common_neighbours", "scale_rates", "solve_scales", "hard_outcomes", "load_scales", "tracking",
            "ANCHOR_PATH", "rewarm_drift", "bottom_case", "make_window", "make_objective", "device_window",
-           "gradient_statistics", "horizon_study", "relaxation", "relaxation_summary", "rsm_gradient_check", "remainder_difference", "log_rate_gradients", "RATES", "RELAXATION_REFERENCES", "mean_responses", "delta_pseudo_values", "DEFAULT_MODE", "DEFAULT_BAND_WIDTH",
+           "gradient_statistics", "horizon_study", "relaxation", "relaxation_summary", "rsm_gradient_check", "remainder_difference", "log_rate_gradients", "tail_layer", "RATES", "RELAXATION_REFERENCES", "mean_responses", "delta_pseudo_values", "DEFAULT_MODE", "DEFAULT_BAND_WIDTH",
            "DEFAULT_BOND_SMOOTH", "RESPONSES"]
 
 #: Response order of the window (the scalarisation's names).
@@ -1663,6 +1663,50 @@ def log_rate_gradients(records) -> dict:
             "factors": {f: {"ln_k": float(m[0, i]), "ln_k_se": _finite_or_none(se[0, i]),
                             "ln_hbar": float(m[1, i]), "ln_hbar_se": _finite_or_none(se[1, i])}
                         for i, f in enumerate(RANGES)}}
+
+
+def tail_layer(doc: Mapping, t_min: float = 0.85) -> dict:
+    """Where the run's last flesh is, per design: ``experiments.screen_layer`` output ``doc``
+    ({run: {"design", "snapshots": [io.screen_layer], "bed": [io.bed_distribution with the
+    roller's omega]}}) over the snapshots at t >= ``t_min`` (s), mean over the snapshots of each
+    run, then mean and se (sd / sqrt(runs), ddof 1; None with one run) over the runs of a design:
+    flesh spheres left, their depth inside the screen (p10, p50, p90, mm), the share of them
+    within 10 mm of the screen, the share turning with the roller, and the seeds' share turning
+    with it, and the pulp drain depth the runs sieved with (``design["pulp_drain_depth_m"]``, mm).
+    A snapshot without flesh adds nothing to the flesh's means. Returns {"t_min", "designs":
+    [{"design": [A, B, C], "runs", "plans", "drain_depth_mm", q: mean, q + "_se": se}]}."""
+    groups: dict = {}
+    for name, run in doc.items():
+        d = run.get("design") or {}
+        key = (float(d["speed_rpm"]), float(d["gap_mm"]), float(d["angle_deg"]))
+        rows = []
+        for lay, bed in zip(run["snapshots"], run["bed"]):
+            if lay["time_s"] < t_min - 1e-9:
+                continue
+            f, sd = bed["flesh"], bed["seed"]
+            if "co_rotating_share" not in f:
+                raise ConfigError(f"doc: run {name} has no co_rotating_share (re-run experiments.screen_layer)")
+            rows.append({"flesh_left": float(f["count"]),
+                         "flesh_depth_p10_mm": f["depth_p10_mm"], "flesh_depth_p50_mm": f["depth_p50_mm"],
+                         "flesh_depth_p90_mm": f["depth_p90_mm"],
+                         "flesh_within_10mm_share": (lay["flesh_within_10mm"] / f["count"]) if f["count"] else None,
+                         "flesh_co_rotating_share": f["co_rotating_share"],
+                         "seed_co_rotating_share": sd["co_rotating_share"]})
+        if not rows:
+            continue
+        per = {q: _mean_or_none([r[q] for r in rows]) for q in rows[0]}
+        groups.setdefault(key, []).append((int(d.get("plan", -1)), per, d.get("pulp_drain_depth_m")))
+    out = []
+    for key, runs in sorted(groups.items()):
+        drain = [dd for _, _, dd in runs if dd is not None]
+        row = {"design": list(key), "runs": len(runs), "plans": sorted(p for p, _, _ in runs),
+               "drain_depth_mm": 1e3 * float(np.mean(drain)) if drain else None}
+        for q in runs[0][1]:
+            v = np.array([r[q] for _, r, _ in runs if r[q] is not None], float)
+            row[q] = float(v.mean()) if len(v) else None
+            row[q + "_se"] = float(v.std(ddof=1) / math.sqrt(len(v))) if len(v) > 1 else None
+        out.append(row)
+    return {"t_min": float(t_min), "designs": out}
 
 
 def rsm_gradient_check(table, sign, relaxed=None) -> dict:
