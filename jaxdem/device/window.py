@@ -1537,6 +1537,29 @@ def factor_profiles(hard_at=hard_outcomes, centre=(110.0, 3.0, 5.0), levels=PROF
     return out
 
 
+def _pool_warm_ups(per) -> tuple:
+    """Per-snapshot arrays of several warm-ups, [(S_i, ...)], pooled as the sign check does: with
+    >= 3 warm-ups the mean of their means, se = sd / sqrt(warm-ups) (snapshots of one warm-up lie
+    within one blade interval and are not independent); with fewer the mean over all snapshots,
+    se = sd / sqrt(snapshots) (NaN with one). Returns (mean, se, basis, snapshots)."""
+    S = sum(len(p) for p in per)
+    if len(per) >= 3:
+        means = np.stack([p.mean(0) for p in per])
+        return means.mean(0), means.std(0, ddof=1) / math.sqrt(len(per)), "warm-ups", S
+    allp = np.concatenate(per)
+    m = allp.mean(0)
+    return m, (allp.std(0, ddof=1) / math.sqrt(S) if S > 1 else np.full(m.shape, np.nan)), "snapshots", S
+
+
+def _horizon_row(record: Mapping, H: int) -> dict:
+    """The record's horizon-study row at H with per-snapshot jacobians; ConfigError naming the seed."""
+    row = next((h for h in record.get("horizons") or [] if int(h["horizon"]) == H), None)
+    if row is None or not row.get("jacobians"):
+        raise ConfigError(f"record: no horizon study with jacobians at H = {H} for {record.get('design')} "
+                          f"(seed {record.get('seed')})")
+    return row
+
+
 SIGN_STEPS = (10.0, 0.5, 2.0)
 
 
@@ -1572,20 +1595,10 @@ def sign_agreement(records, hard_at=hard_outcomes, steps=SIGN_STEPS) -> dict:
         raise ConfigError(f"records: need one design and horizon, got {[(r['design'], r['horizon']) for r in records]}")
     jac, names = [], None
     for r in records:
-        row = next((h for h in r.get("horizons") or [] if int(h["horizon"]) == H), None)
-        if row is None or not row.get("jacobians"):
-            raise ConfigError(f"record: no horizon study with jacobians at H = {H} for {x0.tolist()} (seed {r.get('seed')})")
+        row = _horizon_row(r, H)
         jac.append(np.asarray(row["jacobians"], float))                 # (S, quantities, 3)
         names = list(row["quantities"])
-    S = sum(len(j) for j in jac)
-    if len(jac) >= 3:
-        means = np.stack([j.mean(0) for j in jac])
-        ad_all, ad_se_all, se_basis = means.mean(0), means.std(0, ddof=1) / math.sqrt(len(jac)), "warm-ups"
-    else:
-        allj = np.concatenate(jac)
-        ad_all = allj.mean(0)
-        ad_se_all = allj.std(0, ddof=1) / math.sqrt(S) if S > 1 else np.full(ad_all.shape, np.nan)
-        se_basis = "snapshots"
+    ad_all, ad_se_all, se_basis, S = _pool_warm_ups(jac)
     out = {"design": x0.tolist(), "horizon": H, "records": len(jac), "snapshots": S, "ad_se_basis": se_basis,
            "seeds": [r.get("seed") for r in records], "steps": [float(v) for v in steps], "factors": {}}
     for i, (f, (lo, hi)) in enumerate(RANGES.items()):
@@ -1642,20 +1655,10 @@ def log_rate_gradients(records) -> dict:
     for r in records:
         if not np.allclose(r["design"], x0) or int(r["horizon"]) != H:
             raise ConfigError(f"records: need one design and horizon, got {r['design']}, {r['horizon']} and {x0}, {H}")
-        row = next((h for h in r.get("horizons") or [] if int(h["horizon"]) == H), None)
-        if row is None or not row.get("jacobians"):
-            raise ConfigError(f"record: no horizon study with jacobians at H = {H} (seed {r.get('seed')})")
+        row = _horizon_row(r, H)
         q, J = np.asarray(row["values"], float), np.asarray(row["jacobians"], float)   # (S, 4), (S, 4, 3)
         per.append(J[:, :2, :] / q[:, :2, None])                                        # (S, 2, 3)
-    S = sum(len(p) for p in per)
-    if len(per) >= 3:
-        means = np.stack([p.mean(0) for p in per])
-        m, se, basis = means.mean(0), means.std(0, ddof=1) / math.sqrt(len(per)), "warm-ups"
-    else:
-        allp = np.concatenate(per)
-        m = allp.mean(0)
-        se = allp.std(0, ddof=1) / math.sqrt(S) if S > 1 else np.full(m.shape, np.nan)
-        basis = "snapshots"
+    m, se, basis, S = _pool_warm_ups(per)
     times = [t for r in records for t in r.get("snapshot_time_s") or []]
     return {"design": list(x0), "horizon": H, "records": len(per), "snapshots": S, "se_basis": basis,
             "seeds": [r.get("seed") for r in records],
