@@ -169,12 +169,15 @@ def batch_section(files: dict) -> str:
 
 # name: (main file, renderer of it and its ``<stem>_*.json`` siblings) or (glob, renderer of all matches)
 def scaling_section(files: dict) -> str:
-    """O(N) on one code version: the drum at several N (``scaling/drum_*.json``, jaxdem only,
-    run one after the other in one shell command), time per particle-step and its spread."""
-    lines = ["The drum case and protocol of the section above, jaxdem only, every N in one shell command on one "
-             "version of the code (so the figures compare; the table above mixes invocations of different dates):", "",
-             "    python -m experiments.bench_drum --n 5000 --json --out experiments/results/bench/scaling/drum_5000.json; \\",
-             "    python -m experiments.bench_drum --n 80000 --json --out experiments/results/bench/scaling/drum_80000.json",
+    """O(N) on one version of the engine: the drum at several N (``scaling/drum_*.json``, jaxdem
+    only, run one after the other on the otherwise idle machine), time per particle-step and its
+    spread."""
+    lines = ["The drum case and protocol of the section above, jaxdem only, every N on one version of the engine, "
+             "run one after the other on the otherwise idle machine (so the figures compare; the table above mixes "
+             "invocations of different dates and engine versions):", "",
+             "    for n in 5000 20000 80000; do",
+             "      python -m experiments.bench_drum --n $n --json --out experiments/results/bench/scaling/drum_$n.json",
+             "    done",
              "",
              "| file | N | drum length (m) | protocol (settle/spin/timed) | particle-steps/s | ns per particle-step | "
              "contacts per particle (timed) | list width K | settle + spin (s) | host peak RSS (MiB) |",
