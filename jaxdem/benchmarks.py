@@ -93,11 +93,8 @@ def drum_section(files: dict) -> str:
                      f"{_g(j['particle_steps_per_s'])} | {d.get('affinity', d.get('cpus', 'n/a'))} | "
                      f"{_g(one) if one else 'not run'} | {_g(two) if two else 'not run'} | {ratio} | {cpp} | "
                      f"{j['compile_s']:.0f} |")
-    per = {d["jaxdem"]["N"]: 1e9 / d["jaxdem"]["particle_steps_per_s"] for d in files.values()}
-    if len(per) > 1:
-        lo, hi = min(per.values()), max(per.values())
-        lines += ["", "jaxdem's time per particle-step: " + ", ".join(f"{per[n]:.0f} ns at N = {n}" for n in sorted(per))
-                  + f"; the largest is {100 * (hi / lo - 1):.0f} % above the smallest (issue 13's O(N) goal: within 30 %)."]
+    lines += ["", "The rows may come from different dates and engine versions; the time per particle-step against N "
+              "(issue 13's O(N) goal) is judged on one engine version in the scaling section."]
     for name, d in sorted(files.items()):
         if d.get("note"):
             lines += ["", f"{name}: {d['note']}."]

@@ -76,12 +76,13 @@ def test_a_doc_that_marks_only_some_sections_gets_only_those(tmp_path):
     assert "generated:device" not in out
 
 
-def test_drum_time_per_particle_step_spread_across_n(tmp_path):
+def test_drum_table_leaves_the_n_spread_to_the_scaling_section(tmp_path):
+    """Rows of different dates do not compare per particle-step: the drum table says so and
+    judges no O(N) spread (the scaling section does, on one engine version)."""
     from jaxdem.benchmarks import drum_section
     out = drum_section({"drum_5000.json": _drum(5000, 8.0e5, 1.4e6, 2.0e6),
                         "drum_20000.json": _drum(20000, 6.4e5, 1.5e6, None)})
-    # 1e9 / 8e5 = 1250 ns, 1e9 / 6.4e5 = 1562.5 ns: 25 % above
-    assert "1250 ns at N = 5000, 1562 ns at N = 20000; the largest is 25 % above the smallest" in out
+    assert "above the smallest" not in out and "judged on one engine version in the scaling section" in out
 
 
 def test_gradient_rows_give_cost_memory_and_agreement(tmp_path):
