@@ -1314,13 +1314,8 @@ def remainder_difference(runs, plus, minus, times=None) -> dict:
     "final_sign", "settled_s"}: ``settled_s`` the earliest row time from which every later row's
     mean has the final row's sign beyond 2 se (None where the final row is inside its scatter).
     ConfigError with fewer than 3 common plans."""
-    def at(d):
-        out = {}
-        for r in runs:
-            x = r["design"]
-            if np.allclose((x["speed_rpm"], x["gap_mm"], x["angle_deg"]), d, atol=1e-6):
-                out[int(x["plan"])] = r
-        return out
+    from .report import design_of
+    at = lambda d: {int(r["design"]["plan"]): r for r in runs if np.allclose(design_of(r), d, atol=1e-6)}
     hp, hm = at(plus), at(minus)
     common = sorted(set(hp) & set(hm))
     if len(common) < 3:
@@ -1678,10 +1673,11 @@ def tail_layer(doc: Mapping, t_min: float = 0.85) -> dict:
     with it, and the pulp drain depth the runs sieved with (``design["pulp_drain_depth_m"]``, mm).
     A snapshot without flesh adds nothing to the flesh's means. Returns {"t_min", "designs":
     [{"design": [A, B, C], "runs", "plans", "drain_depth_mm", q: mean, q + "_se": se}]}."""
+    from .report import design_of
     groups: dict = {}
     for name, run in doc.items():
-        d = run.get("design") or {}
-        key = (float(d["speed_rpm"]), float(d["gap_mm"]), float(d["angle_deg"]))
+        d = run["design"]
+        key = tuple(float(v) for v in design_of(run))
         rows = []
         for lay, bed in zip(run["snapshots"], run["bed"]):
             if lay["time_s"] < t_min - 1e-9:
