@@ -8,8 +8,9 @@ and the restitution e (every pair), as the device's three design leaves are: for
 (``jax.jacfwd``, 3 tangents carried with the state, nothing stored) and reverse mode
 (``jax.value_and_grad`` through ``jaxdem.rollout``, with and without ``jax.checkpoint`` per segment).
 
-Reported: wall seconds of the compiled forward run and of each compiled gradient (each
-the best of ``--repeats``), their ratio to the forward run, compile times, XLA's buffer sizes of each compiled
+Reported: wall seconds of the compiled forward run and of each compiled gradient (each the
+best of ``--repeats`` rounds, the programs called in turn within a round), their ratio to the
+forward run (of the best times, and the median over rounds of each round's own ratio), compile times, XLA's buffer sizes of each compiled
 program (``memory_analysis``: temporaries = the peak working set of the tape), the host peak RSS,
 and central finite differences of the outcome in each parameter (1 % steps) for comparison.
 
@@ -67,25 +68,33 @@ def outcome_fn(system, state, steps: int, segment: int, checkpoint: bool):
     return outcome
 
 
-def timed(fn, args, repeats: int):
+def compiled_program(fn, args):
+    """(compiled, compile seconds, XLA buffer sizes) of ``jax.jit``-ed ``fn`` at ``args``."""
     t = time.perf_counter()
-    lowered = fn.lower(*args)
-    compiled = lowered.compile()
+    compiled = fn.lower(*args).compile()
     compile_s = time.perf_counter() - t
-    jax.block_until_ready(compiled(*args))
-    best = float("inf")
-    out = None
-    for _ in range(repeats):
-        t = time.perf_counter()
-        out = jax.block_until_ready(compiled(*args))
-        best = min(best, time.perf_counter() - t)
     mem = compiled.memory_analysis()
     mem_d = None
     if mem is not None:
         mem_d = {k: int(getattr(mem, k)) for k in ("temp_size_in_bytes", "argument_size_in_bytes",
                                                    "output_size_in_bytes", "generated_code_size_in_bytes")
                  if hasattr(mem, k)}
-    return out, best, compile_s, mem_d
+    return compiled, compile_s, mem_d
+
+
+def interleaved(programs: dict, args, rounds: int) -> tuple[dict, dict]:
+    """(outputs, seconds per round) of every compiled program, called in turn within each of
+    ``rounds`` rounds after one untimed call each. On a shared machine the speed drifts between
+    minutes (the same forward run measured 0.47 s and 0.76 s in two invocations): a gradient's
+    cost is judged against the forward run of the same round."""
+    outs = {k: jax.block_until_ready(c(*args)) for k, c in programs.items()}
+    secs = {k: [] for k in programs}
+    for _ in range(rounds):
+        for k, c in programs.items():
+            t = time.perf_counter()
+            jax.block_until_ready(c(*args))
+            secs[k].append(time.perf_counter() - t)
+    return outs, secs
 
 
 def main(argv=None) -> int:
@@ -95,7 +104,7 @@ def main(argv=None) -> int:
     ap.add_argument("--segment", type=int, default=50)
     ap.add_argument("--settle", type=int, default=3000)
     ap.add_argument("--rpm", type=float, default=RPM)
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=5, help="interleaved timing rounds")
     ap.add_argument("--no-plain", action="store_true", help="skip the un-checkpointed gradient")
     ap.add_argument("--float64", action="store_true")
     ap.add_argument("--json", action="store_true")
@@ -112,21 +121,32 @@ def main(argv=None) -> int:
            "outcome": "centre-of-mass height (m)", "parameters": list(PARAMETERS)}
 
     fwd = jax.jit(outcome_fn(system, state, a.steps, a.segment, checkpoint=False))
-    z, t_fwd, c_fwd, m_fwd = timed(fwd, (theta,), a.repeats)
-    res["forward"] = {"value": float(z), "seconds": t_fwd, "compile_s": c_fwd, "memory": m_fwd}
-
     # forward mode: one pass carrying 3 tangents (jacfwd vmaps the jvp over the basis)
-    jf = jax.jit(jax.jacfwd(outcome_fn(system, state, a.steps, a.segment, checkpoint=False)))
-    g, t_g, c_g, m_g = timed(jf, (theta,), a.repeats)
-    res["grad_forward_mode"] = {"grad": [float(v) for v in g], "tangents": 3, "seconds": t_g, "compile_s": c_g,
-                                "ratio_to_forward": t_g / t_fwd, "memory": m_g}
-    for name, ckpt in (("grad_checkpointed", True), ("grad_plain", False)):
-        if name == "grad_plain" and a.no_plain:
+    makers = {"forward": fwd,
+              "grad_forward_mode": jax.jit(jax.jacfwd(outcome_fn(system, state, a.steps, a.segment, checkpoint=False))),
+              "grad_checkpointed": jax.jit(jax.value_and_grad(outcome_fn(system, state, a.steps, a.segment, True)))}
+    if not a.no_plain:
+        makers["grad_plain"] = jax.jit(jax.value_and_grad(outcome_fn(system, state, a.steps, a.segment, False)))
+    built = {k: compiled_program(f, (theta,)) for k, f in makers.items()}
+    outs, secs = interleaved({k: b[0] for k, b in built.items()}, (theta,), a.repeats)
+    t_fwd = min(secs["forward"])
+    res["forward"] = {"value": float(outs["forward"]), "seconds": t_fwd, "seconds_rounds": secs["forward"],
+                      "compile_s": built["forward"][1], "memory": built["forward"][2]}
+    res["rounds"] = a.repeats
+    for name in makers:
+        if name == "forward":
             continue
-        vg = jax.jit(jax.value_and_grad(outcome_fn(system, state, a.steps, a.segment, checkpoint=ckpt)))
-        (v, g), t_g, c_g, m_g = timed(vg, (theta,), a.repeats)
-        res[name] = {"value": float(v), "grad": [float(x) for x in g], "seconds": t_g,
-                     "compile_s": c_g, "ratio_to_forward": t_g / t_fwd, "memory": m_g}
+        out = outs[name]
+        value, g = (None, out) if name == "grad_forward_mode" else out
+        t_g = min(secs[name])
+        paired = [tg / tf for tg, tf in zip(secs[name], secs["forward"])]
+        res[name] = {"grad": [float(x) for x in g], "seconds": t_g, "seconds_rounds": secs[name],
+                     "compile_s": built[name][1], "ratio_to_forward": t_g / t_fwd,
+                     "ratio_paired_median": float(np.median(paired)), "memory": built[name][2]}
+        if value is not None:
+            res[name]["value"] = float(value)
+        if name == "grad_forward_mode":
+            res[name]["tangents"] = 3
 
     # central finite differences (1 % of each parameter) through the compiled forward run
     fd = []

@@ -114,32 +114,53 @@ GRADIENT_MODES = (("grad_forward_mode", "forward mode (3 tangents)"), ("grad_che
                   ("grad_plain", "plain reverse"))
 
 
+#: issue 13's cost goals for a gradient in 3 parameters, in forward runs
+GRADIENT_GOALS = {"grad_forward_mode": 4.0, "grad_checkpointed": 10.0}
+
+
 def gradient_section(files: dict) -> str:
     """Gradient cost over the forward run, one row per mode and ``gradient_*.json``
-    (``experiments.bench_gradient``): seconds, ratio, XLA temporaries, and the gradient's
-    relative difference in norm from central finite differences and from the forward mode."""
+    (``experiments.bench_gradient``): seconds, ratio (of the best times, and the median of the
+    ratios within each timing round where the file has rounds), XLA temporaries, and the
+    gradient's relative difference in norm from central finite differences and from the forward
+    mode; then issue 13's goals (``GRADIENT_GOALS``) judged per file on the paired median (the
+    ratio of best times where the file has no rounds)."""
     lines = ["Case: `experiments/bench_gradient.py` (the drum of bench_drum, settled, then turning; outcome the bed's "
              "centre-of-mass height; gradient in the drum speed, the friction and the restitution).", "",
              "    python -m experiments.bench_gradient --out experiments/results/bench/gradient_float32.json",
              "    python -m experiments.bench_gradient --float64 --out experiments/results/bench/gradient_float64.json",
              "",
-             "| file | dtype | N | steps (segment) | mode | seconds | x forward | XLA temporaries (MB) | "
-             "rel. difference from FD | from forward mode |", "|---|---|---|---|---|---|---|---|---|---|"]
+             "| file | dtype | N | steps (segment) | mode | seconds | x forward | x forward, paired median (rounds) | "
+             "XLA temporaries (MB) | rel. difference from FD | from forward mode |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    verdicts = []
     for name, d in sorted(files.items()):
         f = d["forward"]
         head = f"| {name} | {d['dtype']} | {d['N']} | {d['steps']} ({d['segment']}) |"
         mem = (f.get("memory") or {}).get("temp_size_in_bytes")
-        lines.append(f"{head} forward | {f['seconds']:.2f} | 1 | {_g(mem / 1e6 if mem is not None else None)} | | |")
+        lines.append(f"{head} forward | {f['seconds']:.2f} | 1 | | {_g(mem / 1e6 if mem is not None else None)} | | |")
         ref = (d.get("grad_forward_mode") or {}).get("grad")
+        judged = []
         for key, label in GRADIENT_MODES:
             g = d.get(key)
             if not g:
                 continue
             mem = (g.get("memory") or {}).get("temp_size_in_bytes")
             vs_fwd = "" if key == "grad_forward_mode" else _g(_rel(g.get("grad"), ref), 2)
-            lines.append(f"{head} {label} | {g['seconds']:.2f} | {g['ratio_to_forward']:.2f} | "
+            paired = g.get("ratio_paired_median")
+            paired_s = f"{paired:.2f} ({d['rounds']})" if paired is not None else "n/a"
+            lines.append(f"{head} {label} | {g['seconds']:.2f} | {g['ratio_to_forward']:.2f} | {paired_s} | "
                          f"{_g(mem / 1e6 if mem is not None else None)} | {_g(_rel(g.get('grad'), d.get('finite_difference')), 2)} | "
                          f"{vs_fwd} |")
+            if key in GRADIENT_GOALS:
+                r = paired if paired is not None else g["ratio_to_forward"]
+                goal = GRADIENT_GOALS[key]
+                judged.append(f"{label} {r:.2f}x ({'within' if r <= goal else 'above'} {goal:g}x)")
+        if judged:
+            verdicts.append(f"{name}: " + ", ".join(judged))
+    if verdicts:
+        lines += ["", "Issue 13's gradient goals (forward mode with 3 tangents at most 4x the forward run, checkpointed "
+                  "reverse at most 10x), on the paired median: " + "; ".join(verdicts) + "."]
     return "\n".join(lines)
 
 

@@ -94,10 +94,18 @@ def test_gradient_rows_give_cost_memory_and_agreement(tmp_path):
          "grad_checkpointed": {"grad": [3.0, 4.0, 0.5], "seconds": 16.0, "ratio_to_forward": 8.0, "memory": mem(1e9)},
          "finite_difference": [3.0, 4.0, 0.0]}
     out = gradient_section({"gradient_float64.json": d})
-    assert "| gradient_float64.json | float64 | 1000 | 400 (50) | forward | 2.00 | 1 | 5 | | |" in out
-    assert "| forward mode (3 tangents) | 6.00 | 3.00 | 20 | 0 |  |" in out
-    assert "| checkpointed reverse | 16.00 | 8.00 | 1e+03 | 0.1 | 0.1 |" in out  # 0.5 / 5
+    assert "| gradient_float64.json | float64 | 1000 | 400 (50) | forward | 2.00 | 1 | | 5 | | |" in out
+    assert "| forward mode (3 tangents) | 6.00 | 3.00 | n/a | 20 | 0 |  |" in out
+    assert "| checkpointed reverse | 16.00 | 8.00 | n/a | 1e+03 | 0.1 | 0.1 |" in out  # 0.5 / 5
     assert "plain reverse" not in out  # not in the JSON: no row
+    assert "forward mode (3 tangents) 3.00x (within 4x), checkpointed reverse 8.00x (within 10x)" in out
+    # with timing rounds the goal is judged on the paired median, not on the ratio of best times
+    d["rounds"] = 5
+    d["grad_forward_mode"]["ratio_paired_median"] = 4.4
+    d["grad_checkpointed"]["ratio_paired_median"] = 9.5
+    out = gradient_section({"gradient_float64.json": d})
+    assert "| forward mode (3 tangents) | 6.00 | 3.00 | 4.40 (5) |" in out
+    assert "forward mode (3 tangents) 4.40x (above 4x), checkpointed reverse 9.50x (within 10x)" in out
 
 
 def test_batch_rows_give_both_speeds_and_their_ratio():
