@@ -56,7 +56,7 @@ def main(argv=None) -> int:
         return batch.unstack(batch.drive(stacked_sys, stacked_state, a.steps, segment=a.segment, devices=jax.devices()[:1]))
 
     out = {"host": platform.node(), "cpus": os.cpu_count(), "affinity": len(os.sched_getaffinity(0)),
-           "backend": jax.default_backend(), "jax": jax.__version__, "N": a.n, "members": len(speeds),
+           "backend": jax.default_backend(), "jax": jax.__version__, "xla_flags": os.environ.get("XLA_FLAGS", ""), "N": a.n, "members": len(speeds),
            "rpm": speeds, "settle_steps": a.settle, "steps": a.steps, "segment": a.segment, "note": a.note}
     for name, fn in (("sequential", sequential), ("batch", batched)):
         t = time.perf_counter()

@@ -137,7 +137,7 @@ def main(argv=None) -> int:
            "cpu": next((ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name")),
                        platform.processor()),
            "cpus": os.cpu_count(), "affinity": len(os.sched_getaffinity(0)), "backend": jax.default_backend(),
-           "jax": jax.__version__, "load_time_s": a.load_time, "fill": {"steps": fill_steps, "wall_s": fill_s},
+           "jax": jax.__version__, "xla_flags": os.environ.get("XLA_FLAGS", ""), "load_time_s": a.load_time, "fill": {"steps": fill_steps, "wall_s": fill_s},
            "spheres": int(state.particles.capacity), "dt_s": float(sep.system.dt),
            "skin_m": sep.system.neighbour.skin, "cutoff_m": sep.system.neighbour.cutoff,
            "built_width": int(sep.state.nbrs.idx.shape[1]), "runs": runs,

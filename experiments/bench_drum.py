@@ -228,7 +228,7 @@ def main(argv=None) -> int:
             prot[key] = getattr(a, key)
     res = {"host": platform.node(), "cpus": os.cpu_count(), "affinity": len(os.sched_getaffinity(0)),
            "backend": jax.default_backend(),
-           "jax": jax.__version__, "protocol": prot,
+           "jax": jax.__version__, "xla_flags": os.environ.get("XLA_FLAGS", ""), "protocol": prot,
            "jaxdem": run_jaxdem(a.n, prot["settle"], prot["spin"], prot["timed"], a.segment,
                                 jnp.float64 if a.float64 else jnp.float32, skin=a.skin, progress=not a.json)}
     if a.peer:

@@ -114,7 +114,7 @@ def main(argv=None) -> int:
         jax.config.update("jax_enable_x64", True)
     dtype = jnp.float64 if a.float64 else jnp.float32
     system, state, theta = setup(a.n, a.rpm, dtype, a.settle)
-    res = {"host": platform.node(), "cpus": os.cpu_count(), "backend": jax.default_backend(), "jax": jax.__version__,
+    res = {"host": platform.node(), "cpus": os.cpu_count(), "backend": jax.default_backend(), "jax": jax.__version__, "xla_flags": os.environ.get("XLA_FLAGS", ""),
            "N": int(np.asarray(state.particles.active).sum()), "steps": a.steps, "segment": a.segment,
            "dtype": jnp.dtype(dtype).name, "rpm": a.rpm, "settle_steps": a.settle,
            "contacts_per_particle_at_start": 2.0 * int(state.n_contacts) / int(np.asarray(state.particles.active).sum()),

@@ -1,4 +1,8 @@
 """jaxdem: a differentiable discrete element method in JAX."""
+from . import xla_flags as _xla_flags
+
+_xla_flags.apply()  # before any computation starts the CPU backend (see jaxdem.xla_flags)
+
 from . import contact, geometry
 from .engine import (Hooks, State, System, build, check, initial_forces, kinetic_energy, max_time_step, reallocate,
                      rollout, run, step)
