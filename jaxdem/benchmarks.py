@@ -114,6 +114,17 @@ GRADIENT_MODES = (("grad_forward_mode", "forward mode (3 tangents)"), ("grad_che
                   ("grad_plain", "plain reverse"))
 
 
+def library_fusions(xla_flags) -> str:
+    """"off" where ``xla_flags`` (a bench file's recorded XLA_FLAGS) turns XLA:CPU's YNNPACK
+    library fusions off (``jaxdem.xla_flags``), "on" where it sets none or some, "n/a" unrecorded."""
+    if xla_flags is None:
+        return "n/a"
+    for f in xla_flags.split():
+        if f.startswith("--xla_cpu_experimental_ynn_fusion_type="):
+            return "off" if f.split("=", 1)[1] == "" else f"on ({f.split('=', 1)[1]})"
+    return "on"
+
+
 #: issue 13's cost goals for a gradient in 3 parameters, in forward runs
 GRADIENT_GOALS = {"grad_forward_mode": 4.0, "grad_checkpointed": 10.0}
 
@@ -130,13 +141,15 @@ def gradient_section(files: dict) -> str:
              "    python -m experiments.bench_gradient --out experiments/results/bench/gradient_float32.json",
              "    python -m experiments.bench_gradient --float64 --out experiments/results/bench/gradient_float64.json",
              "",
-             "| file | dtype | N | steps (segment) | mode | seconds | x forward | x forward, paired median (rounds) | "
-             "XLA temporaries (MB) | rel. difference from FD | from forward mode |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
-    verdicts = []
+             "| file | dtype | XLA library fusions | N | steps (segment) | mode | seconds | x forward | "
+             "x forward, paired median (rounds) | XLA temporaries (MB) | rel. difference from FD | from forward mode |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    verdicts, notes = [], []
     for name, d in sorted(files.items()):
         f = d["forward"]
-        head = f"| {name} | {d['dtype']} | {d['N']} | {d['steps']} ({d['segment']}) |"
+        head = f"| {name} | {d['dtype']} | {library_fusions(d.get('xla_flags'))} | {d['N']} | {d['steps']} ({d['segment']}) |"
+        if d.get("note"):
+            notes.append(f"{name}: {d['note']}.")
         mem = (f.get("memory") or {}).get("temp_size_in_bytes")
         lines.append(f"{head} forward | {f['seconds']:.2f} | 1 | | {_g(mem / 1e6 if mem is not None else None)} | | |")
         ref = (d.get("grad_forward_mode") or {}).get("grad")
@@ -158,6 +171,7 @@ def gradient_section(files: dict) -> str:
                 judged.append(f"{label} {r:.2f}x ({'within' if r <= goal else 'above'} {goal:g}x)")
         if judged:
             verdicts.append(f"{name}: " + ", ".join(judged))
+    lines += [""] + notes if notes else []
     if verdicts:
         lines += ["", "Issue 13's gradient goals (forward mode with 3 tangents at most 4x the forward run, checkpointed "
                   "reverse at most 10x), on the paired median: " + "; ".join(verdicts) + "."]
@@ -220,9 +234,35 @@ def scaling_section(files: dict) -> str:
     return "\n".join(lines)
 
 
+def xla_flags_section(files: dict) -> str:
+    """The engine step with jaxdem's XLA:CPU flags against XLA's defaults, one row per setting and
+    ``xla_flags/*.json`` (``experiments.bench_xla_flags``): best and median step time over the
+    alternating processes, the wall and pair stages alone, and the speed-up of the best times."""
+    lines = ["Case: `experiments/bench_xla_flags.py` (the drum of bench_drum, settled, then turning; `engine.step` in one "
+             "jitted scan; each setting in its own process, the processes alternating). `jaxdem`: the flags "
+             "`import jaxdem` sets (`jaxdem.xla_flags`: XLA:CPU's YNNPACK library fusions off); `xla_default`: "
+             "XLA's defaults (`JAXDEM_XLA_FLAGS=0`: XLA's cost model picks the library fusions).", "",
+             "    python -m experiments.bench_xla_flags --n 5000 --out experiments/results/bench/xla_flags/drum_5000.json",
+             "", "| file | N | setting | step ms, best | step ms, median | wall stage ms | pair stage ms | compile (s) |",
+             "|---|---|---|---|---|---|---|---|"]
+    notes = []
+    for name, d in sorted(files.items()):
+        for setting, runs in d["settings"].items():
+            steps = [x for r in runs for x in r["step_ms_rounds"]]
+            lines.append(f"| {name} | {runs[0]['N']} | {setting} | {min(steps):.2f} | {float(np.median(steps)):.2f} | "
+                         f"{min(r['wall_stage_ms'] for r in runs):.2f} | {min(r['pair_stage_ms'] for r in runs):.2f} | "
+                         f"{min(r['compile_s'] for r in runs):.1f} |")
+        b = d["step_ms_best"]
+        notes.append(f"{name}: the step {b['xla_default'] / b['jaxdem']:.2f}x as fast with jaxdem's flags "
+                     f"({d['rounds']} rounds a setting, {d['affinity']} cores); positions after the scan differ by at most "
+                     f"{d['max_position_difference_m']:.1e} m (rounding, grown by the flow's chaos over the scan)")
+    return "\n".join(lines + [""] + ["; ".join(notes) + "."])
+
+
 SECTIONS = {"device": ("device_slice.json", device_section), "drum": ("drum_*.json", drum_section),
             "scaling": ("scaling/drum_*.json", scaling_section),
-            "gradient": ("gradient_*.json", gradient_section), "batch": ("batch_*.json", batch_section)}
+            "gradient": ("gradient_*.json", gradient_section), "batch": ("batch_*.json", batch_section),
+            "xla_flags": ("xla_flags/*.json", xla_flags_section)}
 
 
 def render(doc: str, bench: Path, append: bool = True) -> str:

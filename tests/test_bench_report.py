@@ -94,16 +94,19 @@ def test_gradient_rows_give_cost_memory_and_agreement(tmp_path):
          "grad_checkpointed": {"grad": [3.0, 4.0, 0.5], "seconds": 16.0, "ratio_to_forward": 8.0, "memory": mem(1e9)},
          "finite_difference": [3.0, 4.0, 0.0]}
     out = gradient_section({"gradient_float64.json": d})
-    assert "| gradient_float64.json | float64 | 1000 | 400 (50) | forward | 2.00 | 1 | | 5 | | |" in out
+    assert "| gradient_float64.json | float64 | n/a | 1000 | 400 (50) | forward | 2.00 | 1 | | 5 | | |" in out
     assert "| forward mode (3 tangents) | 6.00 | 3.00 | n/a | 20 | 0 |  |" in out
     assert "| checkpointed reverse | 16.00 | 8.00 | n/a | 1e+03 | 0.1 | 0.1 |" in out  # 0.5 / 5
     assert "plain reverse" not in out  # not in the JSON: no row
     assert "forward mode (3 tangents) 3.00x (within 4x), checkpointed reverse 8.00x (within 10x)" in out
     # with timing rounds the goal is judged on the paired median, not on the ratio of best times
     d["rounds"] = 5
+    d["xla_flags"] = "--xla_cpu_experimental_ynn_fusion_type="
+    d["note"] = "idle machine"
     d["grad_forward_mode"]["ratio_paired_median"] = 4.4
     d["grad_checkpointed"]["ratio_paired_median"] = 9.5
     out = gradient_section({"gradient_float64.json": d})
+    assert "| gradient_float64.json | float64 | off | 1000 |" in out and "gradient_float64.json: idle machine." in out
     assert "| forward mode (3 tangents) | 6.00 | 3.00 | 4.40 (5) |" in out
     assert "forward mode (3 tangents) 4.40x (above 4x), checkpointed reverse 9.50x (within 10x)" in out
 
@@ -133,3 +136,26 @@ def test_scaling_section_compares_one_code_version_and_judges_the_30_percent_goa
     d80["jaxdem"]["particle_steps_per_s"] = 5.0e5                       # 2000 ns: 60 % above
     (tmp_path / "scaling" / "drum_80000.json").write_text(json.dumps(d80))
     assert "60 % above the smallest: issue 13's O(N) goal (within 30 %) is not met" in bench_report.render(out, tmp_path)
+
+
+def test_xla_flags_section_gives_both_settings_and_the_speed_up(tmp_path):
+    from jaxdem.benchmarks import xla_flags_section
+    run = lambda ms, wall: {"N": 5000, "step_ms_rounds": ms, "wall_stage_ms": wall, "pair_stage_ms": 1.5,
+                            "compile_s": 7.0}
+    d = {"rounds": 2, "affinity": 2, "max_position_difference_m": 3e-9,
+         "settings": {"jaxdem": [run([2.8, 2.9], 0.9), run([2.7, 3.0], 0.8)],
+                      "xla_default": [run([4.2, 4.4], 1.6), run([4.05, 4.5], 1.7)]},
+         "step_ms_best": {"jaxdem": 2.7, "xla_default": 4.05}}
+    out = xla_flags_section({"drum_5000.json": d})
+    assert "| drum_5000.json | 5000 | jaxdem | 2.70 | 2.85 | 0.80 | 1.50 | 7.0 |" in out
+    assert "| drum_5000.json | 5000 | xla_default | 4.05 | 4.30 | 1.60 | 1.50 | 7.0 |" in out
+    assert "the step 1.50x as fast with jaxdem's flags (2 rounds a setting, 2 cores)" in out
+    assert "at most 3.0e-09 m" in out
+
+
+def test_library_fusions_reads_the_recorded_flags():
+    from jaxdem.benchmarks import library_fusions
+    assert library_fusions(None) == "n/a"
+    assert library_fusions("") == "on"
+    assert library_fusions("--xla_force_host_platform_device_count=2 --xla_cpu_experimental_ynn_fusion_type=") == "off"
+    assert library_fusions("--xla_cpu_experimental_ynn_fusion_type=dot") == "on (dot)"
