@@ -12,13 +12,11 @@ once untimed (compilation) and is then timed over the same steps from the same s
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import resource
 import sys
 import time
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -27,6 +25,7 @@ import numpy as np
 import jaxdem
 from experiments.bench_drum import drum_length, make_case, spin
 from jaxdem import batch
+from jaxdem.benchmarks import emit
 
 
 def main(argv=None) -> int:
@@ -72,11 +71,7 @@ def main(argv=None) -> int:
     out["max_position_difference_m"] = diff
     out["batch_over_sequential"] = out["batch"]["particle_steps_per_s"] / out["sequential"]["particle_steps_per_s"]
     out["host_peak_rss_MiB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    text = json.dumps(out, indent=2, allow_nan=False)
-    print(text)
-    if a.out:
-        Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(a.out).write_text(text + "\n")
+    emit(out, a.out)
     return 0
 
 

@@ -84,6 +84,8 @@ def main(argv=None) -> int:
         child(a.n, a.settle, a.spin, a.steps, a.repeats, a.child)
         return 0
     import numpy as np
+
+    from jaxdem.benchmarks import emit
     runs = {k: [] for k in SETTINGS}
     pos = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -103,11 +105,7 @@ def main(argv=None) -> int:
            "rounds": a.rounds, "settings": runs,
            "step_ms_best": {k: min(min(x["step_ms_rounds"]) for x in v) for k, v in runs.items()},
            "max_position_difference_m": float(np.abs(pos["jaxdem"] - pos["xla_default"]).max())}
-    text = json.dumps(res, indent=2)
-    print(text)
-    if a.out:
-        Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(a.out).write_text(text + "\n")
+    emit(res, a.out)
     return 0
 
 

@@ -18,6 +18,16 @@ from pathlib import Path
 import numpy as np
 
 
+def emit(result: dict, out: str | None) -> None:
+    """Print a bench's ``result`` as strict JSON (no NaN: ``ValueError``) and write it to ``out``
+    (directories made) when given."""
+    text = json.dumps(result, indent=2, allow_nan=False)
+    print(text)
+    if out:
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        Path(out).write_text(text + "\n")
+
+
 def _g(v, digits=3) -> str:
     return f"{v:.{digits}g}"
 

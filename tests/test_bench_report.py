@@ -159,3 +159,13 @@ def test_library_fusions_reads_the_recorded_flags():
     assert library_fusions("") == "on"
     assert library_fusions("--xla_force_host_platform_device_count=2 --xla_cpu_experimental_ynn_fusion_type=") == "off"
     assert library_fusions("--xla_cpu_experimental_ynn_fusion_type=dot") == "on (dot)"
+
+
+def test_emit_writes_strict_json_and_refuses_nan(tmp_path, capsys):
+    import pytest
+    from jaxdem.benchmarks import emit
+    out = tmp_path / "a" / "b.json"
+    emit({"x": 1.5, "y": None}, str(out))
+    assert json.loads(out.read_text()) == {"x": 1.5, "y": None} and '"x": 1.5' in capsys.readouterr().out
+    with pytest.raises(ValueError):
+        emit({"x": float("nan")}, None)
