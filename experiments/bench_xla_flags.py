@@ -34,6 +34,7 @@ def child(n: int, settle: int, spin_steps: int, steps: int, repeats: int, out: s
 
     import jaxdem
     from experiments.bench_drum import make_case, spin
+    from experiments.bench_gradient import interleaved
     from jaxdem import engine, forces
 
     system, state = make_case(n, jnp.float32)
@@ -41,29 +42,21 @@ def child(n: int, settle: int, spin_steps: int, steps: int, repeats: int, out: s
     system = spin(system, 110.0)
     state, _ = jaxdem.run(system, state, spin_steps, segment=500)
 
-    def best(f, *a, k=20):
-        jax.block_until_ready(f(*a))
-        ts = []
-        for _ in range(k):
-            t = time.perf_counter()
-            jax.block_until_ready(f(*a))
-            ts.append(time.perf_counter() - t)
-        return ts
-
     scan = jax.jit(lambda s: jax.lax.scan(lambda c, _: (engine.step(system, c), None), s, None, length=steps)[0])
     t = time.perf_counter()
     scan_c = scan.lower(state).compile()
     compile_s = time.perf_counter() - t
-    ts = best(scan_c, state, k=repeats)
-    final = scan_c(state)
+    outs, ts = interleaved({"scan": scan_c}, (state,), repeats)
+    final = outs["scan"]
     p = state.particles
     walls = jax.jit(lambda s: forces.wall_forces(system.wall_law, system.walls, s.particles, system.materials,
                                                  s.wall_hist, s.time, system.dt))
     pairs = jax.jit(lambda s: forces.pair_forces(system.pair_law, s.particles, system.materials, s.nbrs.idx,
                                                  s.pair_hist, s.exclude, system.dt))
+    _, stage = interleaved({"walls": walls, "pairs": pairs}, (state,), 20)
     res = {"xla_flags": os.environ.get("XLA_FLAGS", ""), "N": int(np.asarray(p.active).sum()), "steps": steps,
-           "compile_s": compile_s, "step_ms_rounds": [1e3 * x / steps for x in ts],
-           "wall_stage_ms": 1e3 * min(best(walls, state)), "pair_stage_ms": 1e3 * min(best(pairs, state)),
+           "compile_s": compile_s, "step_ms_rounds": [1e3 * x / steps for x in ts["scan"]],
+           "wall_stage_ms": 1e3 * min(stage["walls"]), "pair_stage_ms": 1e3 * min(stage["pairs"]),
            "contacts_per_particle": 2.0 * int(state.n_contacts) / int(np.asarray(p.active).sum())}
     np.save(out + ".npy", np.asarray(final.particles.pos))
     Path(out).write_text(json.dumps(res))

@@ -17,6 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
+from .xla_flags import CPU_FLAGS
+
+#: the XLA:CPU flag that selects the YNNPACK library fusions (jaxdem.xla_flags sets it empty)
+YNN_FLAG = CPU_FLAGS[0][0]
+
 
 def emit(result: dict, out: str | None) -> None:
     """Print a bench's ``result`` as strict JSON (no NaN: ``ValueError``) and write it to ``out``
@@ -129,9 +134,11 @@ def library_fusions(xla_flags) -> str:
     library fusions off (``jaxdem.xla_flags``), "on" where it sets none or some, "n/a" unrecorded."""
     if xla_flags is None:
         return "n/a"
+    name = YNN_FLAG + "="
     for f in xla_flags.split():
-        if f.startswith("--xla_cpu_experimental_ynn_fusion_type="):
-            return "off" if f.split("=", 1)[1] == "" else f"on ({f.split('=', 1)[1]})"
+        if f.startswith(name):
+            value = f[len(name):]
+            return "off" if value == "" else f"on ({value})"
     return "on"
 
 
@@ -257,12 +264,13 @@ def xla_flags_section(files: dict) -> str:
              "|---|---|---|---|---|---|---|---|"]
     notes = []
     for name, d in sorted(files.items()):
+        b = {}
         for setting, runs in d["settings"].items():
             steps = [x for r in runs for x in r["step_ms_rounds"]]
+            b[setting] = min(steps)
             lines.append(f"| {name} | {runs[0]['N']} | {setting} | {min(steps):.2f} | {float(np.median(steps)):.2f} | "
                          f"{min(r['wall_stage_ms'] for r in runs):.2f} | {min(r['pair_stage_ms'] for r in runs):.2f} | "
                          f"{min(r['compile_s'] for r in runs):.1f} |")
-        b = d["step_ms_best"]
         notes.append(f"{name}: the step {b['xla_default'] / b['jaxdem']:.2f}x as fast with jaxdem's flags "
                      f"({d['rounds']} rounds a setting, {d['affinity']} cores); positions after the scan differ by at most "
                      f"{d['max_position_difference_m']:.1e} m (rounding, grown by the flow's chaos over the scan)")

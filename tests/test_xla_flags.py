@@ -10,11 +10,17 @@ PROBE = ("import jaxdem, jax, jax.numpy as jnp, os; "
          "print(os.environ.get('XLA_FLAGS', ''), '|', '__ynn_fusion' in t)")
 
 
-def _probe(env_flags, code=PROBE, **extra):
+def _env(xla_flags=None, **extra):
+    """This process's environment without XLA_FLAGS / JAXDEM_XLA_FLAGS, then ``extra`` and ``xla_flags``."""
     env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAXDEM_XLA_FLAGS")}
     env.update(extra)
-    if env_flags is not None:
-        env["XLA_FLAGS"] = env_flags
+    if xla_flags is not None:
+        env["XLA_FLAGS"] = xla_flags
+    return env
+
+
+def _probe(env_flags, code=PROBE, **extra):
+    env = _env(env_flags, **extra)
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     return out.stdout.strip().splitlines()[-1], out.stderr
 
@@ -69,16 +75,14 @@ np.savez(sys.argv[1], *[np.asarray(a) for a in leaves], n_contacts=np.asarray(st
 
 def test_forces_and_histories_with_and_without_the_library_fusions_agree_to_1e_9(tmp_path):
     """Issue 13's no-physics-change rule for this flag: forces, torques, pair and wall histories
-    and wall loads after 20 steps of a random polydisperse packing of 3 000 spheres (float64,
+    and wall loads after 20 steps of a random polydisperse packing of 800 spheres (float64,
     overlapping, moving, in a turning drum) agree to 1e-9 relative to each array's largest entry,
     and the contact count exactly, with jaxdem's flags and with XLA's defaults (``JAXDEM_XLA_FLAGS=0``)."""
     import numpy as np
     runs = {}
     for name, extra in (("ours", {}), ("library", {"JAXDEM_XLA_FLAGS": "0"})):
         f = tmp_path / f"{name}.npz"
-        env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAXDEM_XLA_FLAGS")}
-        env.update(extra)
-        subprocess.run([sys.executable, "-c", FORCES, str(f)], env=env, check=True, capture_output=True)
+        subprocess.run([sys.executable, "-c", FORCES, str(f)], env=_env(**extra), check=True, capture_output=True)
         runs[name] = np.load(f)
     a, b = runs["ours"], runs["library"]
     assert int(a["n_contacts"]) == int(b["n_contacts"]) > 500
