@@ -116,13 +116,16 @@ def interaction_cutoff(particles: Particles, materials: MaterialTable, pair_law:
 def build(particles: Particles, materials: MaterialTable, dt: float, walls: tuple = (),
           gravity=(0.0, 0.0, -9.81), pair_law: ContactLaw | None = None, wall_law: ContactLaw | None = None,
           domain: tuple | None = None, skin: float | None = None, capacity_multiplier: float = 1.5,
-          exclusions: int = 0, check_dt: bool = True, period: float = 0.0, mask_bodies: bool = True):
+          exclusions: int = 0, check_dt: bool = True, period: float = 0.0, mask_bodies: bool = True,
+          half_list: bool = True):
     """Validate the configuration and return ``(system, state)`` ready for ``step``/``run``.
 
     ``period`` > 0 makes the domain periodic along x with that length (= hi_x - lo_x; positions
     stay unwrapped, pairs take the nearest x image, see ``neighbours``).
     ``mask_bodies``: spheres of one rigid body (``Particles.body``, fixed per slot) are left out
     of each other's neighbour rows (they never interact; ``NeighbourSpec.groups``).
+    ``half_list``: each pair in one row of the neighbour list (``NeighbourSpec.half``); False keeps
+    jax-md's full rows (each pair twice; the same forces, a wider list).
 
     Raises ConfigError naming the field: dt <= 0 or dt > 0.4 dt_Rayleigh, non-finite gravity,
     an empty or inverted domain, an active particle outside the domain, a wall material that
@@ -171,7 +174,8 @@ def build(particles: Particles, materials: MaterialTable, dt: float, walls: tupl
     body = np.asarray(particles.body)
     groups = tuple(int(b) for b in body) if mask_bodies and (body >= 0).any() else ()
     spec = NeighbourSpec(lo=tuple(lo), hi=tuple(hi), cutoff=cutoff, skin=skin,
-                         capacity_multiplier=capacity_multiplier, period=period, groups=groups)
+                         capacity_multiplier=capacity_multiplier, period=period, groups=groups,
+                         half=bool(half_list))
     allocate = spec.allocator()
     n = particles.capacity
     park = jnp.asarray(spec.park_positions(n), dtype)

@@ -1,10 +1,11 @@
 """Contact force assembly: particle pairs from the neighbour list, particles against walls.
 
-Pairs: each pair appears twice in the Dense neighbour list (row i and row j). It is evaluated
-ONCE, in the row of its lower index (the "owner" slot (i, k) with idx[i, k] = j > i); i receives
-(F, tau_i) and j receives (-F, tau_j) by a segment sum, so momentum is conserved exactly and the
-contact law runs once per pair. The pair history (tangential spring ...) lives in the owner slot
-only; the mirror slot holds zeros.
+Pairs: each pair is evaluated ONCE, in the row of its owner (the "owner" slot (i, k) with
+idx[i, k] = j and ``neighbours.owns(i, j)``); i receives (F, tau_i) and j receives (-F, tau_j) by
+a segment sum, so momentum is conserved exactly and the contact law runs once per pair. The
+engine's half lists hold owner slots only; a full list (jax-md's own rows, each pair twice) is
+evaluated the same way, its mirror slots skipped and holding zeros. The pair history
+(tangential spring ...) lives in the owner slot.
 
 Only candidate slots are evaluated: owner slots whose spheres are within reach (overlap >=
 -margin, where the margin covers smoothed onsets and ranged terms, see ``law_margin``) or that
@@ -22,7 +23,7 @@ from .contact.base import ContactHistory, ContactInput, safe_norm
 from .geometry.walls import wall_contact_frame
 from .materials import effective_shear, effective_youngs
 from .members import max_member
-from .neighbours import row_prefix_counts
+from .neighbours import owns, row_prefix_counts
 from .state import Particles
 
 
@@ -118,10 +119,10 @@ def contact_inputs(p: Particles, materials, i, j, dt, tables=None, period: float
 
 
 def pair_candidates(p: Particles, idx, hist: ContactHistory, exclude, margin: float = 0.0, period: float = 0.0):
-    """(N, K) bool: owner slots (valid, partner index > own) within reach or touching."""
+    """(N, K) bool: owner slots (valid, ``neighbours.owns``) within reach or touching."""
     n = p.capacity
     valid, j = pair_valid_mask(p, idx, exclude)
-    owner = valid & (j > jnp.arange(n, dtype=idx.dtype)[:, None])
+    owner = valid & owns(jnp.arange(n, dtype=idx.dtype)[:, None], j)
     # component by component: XLA:CPU fuses a gather into a size-3 minor-axis sum badly
     sep = [p.pos[:, None, c] - p.pos[j, c] for c in range(3)]
     if period:

@@ -4,11 +4,16 @@
   ``update`` is jitted and sets jax-md's overflow bit when a buffer is too small. The driver
   (``engine.run``) checks the bit after each segment, reallocates with more capacity and
   re-runs the segment from its start, so no contact is ever dropped silently.
-* The list holds, for particle i, the indices j of all particles within cutoff + skin, padded
-  with the sentinel N. It is rebuilt when a particle that is not parked has moved more than
-  skin / 2 (``_update_dense``; jax-md's trigger counts parked slots too). The rebuild is
-  ``rebuild_dense``: jax-md's Dense cell-list list slot for slot (tested against it), without its
-  cell grid. jax-md still allocates (host side: the capacities).
+* The list is a half list (``NeighbourSpec.half``, the default): each pair within cutoff + skin
+  sits in one row only, the row of its owner (``owns``), as partner indices padded with the
+  sentinel N (jax-md's Dense layout; ``half=False`` keeps jax-md's full rows, each pair twice).
+  Why: every per-step pass of the pair stage and the history remap runs over N x width slots,
+  and half rows need about 0.6 of the width (``HALF_SHARE``). A box too small for jax-md's cell
+  list keeps jax-md's own (full) rows; the pair stage takes the owned slot of either kind.
+  The list is rebuilt when a particle that is not parked has moved more than skin / 2
+  (``_update_dense``; jax-md's trigger counts parked slots too). The rebuild is ``rebuild_dense``:
+  jax-md's Dense cell-list list slot for slot (its owned slots, order kept; tested against it),
+  without its cell grid. jax-md still allocates (host side: the capacities).
 * Inactive slots are parked on a lattice outside the domain whose cells fold (jax-md hashes cells
   modulo the grid) onto distinct cells, so they never crowd one cell.
 * Periodic along x (``period`` > 0, the box's x length): positions are not wrapped; jax-md's
@@ -46,6 +51,7 @@ class NeighbourSpec:
     capacity_multiplier: float = 1.5
     period: float = 0.0  # x period (m): 0 free space, else equal to the box's x length
     groups: tuple = ()  # (N,) rigid body of each slot (-1: none); () lists every pair
+    half: bool = True  # each pair in its owner's row only (``owns``); False: jax-md's full rows
 
     @property
     def box(self) -> np.ndarray:
@@ -54,8 +60,9 @@ class NeighbourSpec:
     def allocator(self):
         """``allocate(positions, extra_capacity=0, min_width=0, min_cell_capacity=0) -> NeighborList``
         (host side): sized from ``positions`` (jax-md: occupancy x ``capacity_multiplier`` +
-        extra), then widened to at least ``min_width`` slots per row and ``min_cell_capacity``
-        per cell (a reallocation after an overflow keeps what the list already had).
+        extra; a half list ``half_width`` of that), then widened to at least ``min_width`` slots
+        per row and ``min_cell_capacity`` per cell (a reallocation after an overflow keeps what
+        the list already had).
 
         Memoised per spec, and the cell-list functions that jax-md creates afresh at every
         allocation are swapped for one memoised copy (their behaviour depends on the spec only):
@@ -119,6 +126,37 @@ class NeighbourSpec:
         return grid
 
 
+#: width of a half list as a share of the full list's (jax-md's sizing, occupancy x multiplier):
+#: a row owns about half its partners, binomially (the spinning 5 000-sphere drum: fullest row
+#: 19 partners, fullest half row 12, where 0.6 of the full width 1.5 x 19 is 18)
+HALF_SHARE = 0.6
+
+
+def owns(i, j):
+    """Whether row i holds the pair (i, j) in a half list (i != j; integer arrays, broadcast):
+    (j > i) == (i + j even). Exactly one of (i, j) and (j, i) is owned, and every row owns
+    about half of its partners whatever its index. Why not the lower index: row 0 would own all
+    of its partners and the last row none, so the width (the fullest row) would not shrink."""
+    return (j > i) == (((i ^ j) & 1) == 0)
+
+
+def half_width(full_width: int, owned_max: int) -> int:
+    """Width of a half list sized where jax-md's full list is ``full_width`` wide and the fullest
+    row owns ``owned_max`` partners: ``HALF_SHARE`` of the full width, at least the fullest row."""
+    return max(int(np.ceil(HALF_SHARE * full_width)), int(owned_max))
+
+
+def half_rows(idx: np.ndarray) -> np.ndarray:
+    """(N, K) host array: jax-md's full rows ``idx`` (sentinel N) with each pair kept in its
+    owner's row only (``owns``), the kept partners in their order, padded with N. The rows
+    ``rebuild_dense`` gives with ``half=True`` (tested)."""
+    n = idx.shape[0]
+    i = np.arange(n)[:, None]
+    keep = (idx < n) & owns(i, idx)
+    order = np.argsort(~keep, axis=1, kind="stable")
+    return np.where(np.take_along_axis(keep, order, 1), np.take_along_axis(idx, order, 1), n).astype(np.int32)
+
+
 @functools.lru_cache(maxsize=64)
 def _allocator(spec: NeighbourSpec):
     fns = spec.make()
@@ -128,7 +166,7 @@ def _allocator(spec: NeighbourSpec):
 
     def allocate(positions, extra_capacity: int = 0, min_width: int = 0, min_cell_capacity: int = 0):
         nbrs = fns.allocate(positions, extra_capacity=extra_capacity)
-        if nbrs.idx.shape[1] < min_width:
+        if not spec.half and nbrs.idx.shape[1] < min_width:
             nbrs = fns.allocate(positions, extra_capacity=extra_capacity + min_width - nbrs.idx.shape[1])
         if nbrs.cell_list_fn is not None:
             # jax-md adds the same extra to the cell list's capacity as to the list width; every
@@ -139,6 +177,15 @@ def _allocator(spec: NeighbourSpec):
             if cells.cell_capacity < min_cell_capacity:
                 cells = cell_fns.allocate(positions, extra_capacity=extra_cells + min_cell_capacity - cells.cell_capacity)
             nbrs = nbrs.set(cell_list_fn=cell_fns, cell_list_capacity=cells.cell_capacity, update_fn=update)
+            if spec.half:
+                # jax-md's rows filtered to their owned pairs (what the rebuild gives), on the host
+                full = np.asarray(nbrs.idx)
+                rows = half_rows(full)
+                owned = int(np.max(np.sum(rows < full.shape[0], axis=1), initial=0))
+                width = max(half_width(full.shape[1], owned), int(min_width))
+                rows = np.pad(rows[:, :width], ((0, 0), (0, max(0, width - rows.shape[1]))),
+                              constant_values=full.shape[0])
+                nbrs = nbrs.set(idx=jnp.asarray(rows), max_occupancy=width)
         return nbrs
 
     return allocate
@@ -171,7 +218,8 @@ def row_prefix_counts(mask, inclusive: bool = False):
 
 
 def rebuild_dense(spec: NeighbourSpec, position, cell_capacity: int, width: int):
-    """The Dense list jax-md's cell-list rebuild gives, slot for slot, in structure-of-arrays form.
+    """The Dense list jax-md's cell-list rebuild gives, slot for slot, in structure-of-arrays form
+    (``spec.half``: its rows filtered to their owned pairs, ``owns``, order kept).
 
     Shapes: position (N, 3) (search positions, ``search_positions``); returns ``idx`` (N, width)
     int32 (sentinel N), the largest cell occupancy and the largest row occupancy (both () int32;
@@ -182,7 +230,8 @@ def rebuild_dense(spec: NeighbourSpec, position, cell_capacity: int, width: int)
     cell (C = ``cell_capacity``), rows scan the 27 neighbour cells in jax-md's order and each
     cell's C slots in slot order; a candidate j is kept when j != i, j is not of i's rigid body
     (``spec.groups``) and |r_i - r_j|^2 < (cutoff + skin)^2 (nearest x image when periodic);
-    the row keeps its first ``width`` kept candidates. Why not jax-md's own: it materialises
+    the row keeps its first ``width`` kept candidates (``spec.half``: owned candidates only; their
+    particle index is then gathered for every candidate lane). Why not jax-md's own: it materialises
     the whole cell grid (cells x C x 3 positions, mostly empty in a drum's bounding box) and
     gathers candidate positions as (N, 27 C, 3) blocks twice; here the cells are ranges of the
     sorted order (one start and count per cell), the distances are taken per component on 1-D
@@ -212,6 +261,8 @@ def rebuild_dense(spec: NeighbourSpec, position, cell_capacity: int, width: int)
         d[0] = d[0] - spec.period * jnp.round(d[0] / spec.period)
     keep = valid & (d[0] * d[0] + d[1] * d[1] + d[2] * d[2] < cutoff_sq)
     keep &= k != rank_i[:, None, None]
+    if spec.half:
+        keep &= owns(jnp.arange(n, dtype=order.dtype)[:, None, None], order[k])
     if spec.groups:
         g = jnp.asarray(np.asarray(spec.groups, np.int32))
         keep &= ~((g[:, None, None] >= 0) & (g[order][k] == g[:, None, None]))

@@ -73,9 +73,14 @@ def _missing_and_across(state, reach):
     n = x.shape[0]
     idx = np.asarray(state.nbrs.idx)
     missing, across = [], 0
+    rows, cols = np.nonzero(idx < n)
+    partners = [set() for _ in range(n)]
+    for i, j in zip(rows, idx[rows, cols]):  # a half list holds each pair in one of its two rows
+        partners[i].add(int(j))
+        partners[int(j)].add(int(i))
     for i in range(n):
         near = set(np.nonzero((dist[i] < reach) & (np.arange(n) != i))[0].tolist())
-        listed = set(idx[i][idx[i] < n].tolist())
+        listed = partners[i]
         missing += [(i, j) for j in sorted(near - listed)]
         across += sum(abs(x[i, 0] - x[j, 0]) > 0.5 * PERIOD for j in near)
     return missing, across

@@ -1,6 +1,7 @@
-"""``neighbours.rebuild_dense`` against jax-md's own Dense cell-list rebuild, slot for slot, the
-parked-slot trigger rule of ``neighbours._update_dense``, and ``remap_history`` against a
-per-row dictionary.
+"""``neighbours.rebuild_dense`` against jax-md's own Dense cell-list rebuild, slot for slot (full
+rows; half rows against jax-md's rows filtered to their owned pairs by a per-row loop), the
+ownership rule, the parked-slot trigger rule of ``neighbours._update_dense``, and
+``remap_history`` against a per-row dictionary.
 
 Cases: free and x-periodic boxes, with and without rigid-body groups, float32 and float64,
 inactive slots parked, and capacities too small (the overflow bits must be jax-md's).
@@ -9,12 +10,15 @@ import jax
 
 jax.config.update("jax_enable_x64", True)  # as the other engine tests; float32 cases pass their dtype
 
+import dataclasses
+
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from jax_md import partition
 
 from jaxdem.contact import ContactHistory
-from jaxdem.neighbours import NeighbourSpec, rebuild_dense, remap_history, search_positions
+from jaxdem.neighbours import HALF_SHARE, NeighbourSpec, owns, rebuild_dense, remap_history, search_positions
 
 
 def _case(n, periodic, grouped, dtype, seed=0, parked=0):
@@ -39,25 +43,59 @@ def _jaxmd_update(spec, nbrs, pos):
     return jax.jit(lambda p, nb: nb.update(p))(pos, nbrs.set(update_fn=jm.update_fn))
 
 
+def _owned_rows(full, width):
+    """Reference half rows: each of jax-md's full rows with its owned partners only, in order
+    (the rule spelled out: row i keeps j when j > i and i + j is even, or j < i and i + j odd)."""
+    n = full.shape[0]
+    out = np.full((n, width), n, np.int64)
+    for i in range(n):
+        kept = [j for j in full[i] if j < n and ((j > i and (i + j) % 2 == 0) or (j < i and (i + j) % 2 == 1))]
+        out[i, :min(width, len(kept))] = kept[:width]
+    return out
+
+
+def test_owns_takes_one_slot_of_each_pair_and_half_of_each_row():
+    i, j = np.meshgrid(np.arange(300), np.arange(300), indexing="ij")
+    o = np.asarray(owns(jnp.asarray(i), jnp.asarray(j)))
+    off = i != j
+    assert np.all((o ^ o.T)[off])  # exactly one of (i, j), (j, i)
+    share = o.sum(1, where=off) / 299.0
+    assert share.min() > 0.49 and share.max() < 0.51  # row 0 as much as row 299
+
+
 @pytest.mark.parametrize("periodic,grouped,x64", [(False, False, False), (True, False, False),
                                                   (True, True, False), (True, True, True)])
 def test_rebuild_is_jaxmd_slot_for_slot(periodic, grouped, x64):
     dtype = jnp.float64 if x64 else jnp.float32
     spec, pos, active, park, rng = _case(1200, periodic, grouped, dtype, parked=40)
+    full = dataclasses.replace(spec, half=False)
     q = search_positions(pos, active, jnp.zeros(3, dtype), park)
-    nbrs = spec.allocator()(q)
+    nbrs = full.allocator()(q)
     moved = q + jnp.asarray(rng.normal(size=q.shape) * 1e-3, dtype) * active[:, None]
-    ours = jax.jit(lambda p, nb: nb.update(p))(moved, nbrs)
-    theirs = _jaxmd_update(spec, nbrs, moved)
+    update = jax.jit(lambda p, nb: nb.update(p))
+    ours = update(moved, nbrs)
+    theirs = _jaxmd_update(full, nbrs, moved)
     assert int(ours.error.code) == int(theirs.error.code) == 0
     assert ours.idx.shape == theirs.idx.shape
     np.testing.assert_array_equal(np.asarray(ours.idx), np.asarray(theirs.idx))
     assert (np.asarray(ours.idx) < 1200).sum() > 5 * 1200  # the rows are not empty
+    # the half list: allocated from the same positions, rebuilt at the moved ones
+    half = spec.allocator()(q)
+    assert half.idx.shape[1] == max(int(np.ceil(HALF_SHARE * nbrs.idx.shape[1])),
+                                    int(np.max(np.sum(_owned_rows(np.asarray(nbrs.idx), 999) < 1200, 1))))
+    np.testing.assert_array_equal(np.asarray(half.idx), _owned_rows(np.asarray(nbrs.idx), half.idx.shape[1]))
+    got = update(moved, half)
+    assert int(got.error.code) == 0
+    np.testing.assert_array_equal(np.asarray(got.idx), _owned_rows(np.asarray(theirs.idx), half.idx.shape[1]))
+    # each pair of the full rows sits in exactly one half row
+    n_half, n_full = (np.asarray(got.idx) < 1200).sum(), (np.asarray(theirs.idx) < 1200).sum()
+    assert 2 * n_half == n_full
 
 
 @pytest.mark.parametrize("which", ["cell", "row"])
 def test_overflow_bits_are_jaxmds(which):
     spec, pos, active, park, rng = _case(1200, True, False, jnp.float32)
+    spec = dataclasses.replace(spec, half=False)
     nbrs = spec.allocator()(pos)
     if which == "cell":
         small = nbrs.set(cell_list_capacity=nbrs.cell_list_capacity // 3)
@@ -71,6 +109,29 @@ def test_overflow_bits_are_jaxmds(which):
     assert bool(ours.did_buffer_overflow)
     if which == "row":  # a full row keeps its first K candidates, as jax-md's
         np.testing.assert_array_equal(np.asarray(ours.idx), np.asarray(theirs.idx))
+
+
+@pytest.mark.parametrize("which", ["cell", "row"])
+def test_half_list_overflow_sets_the_bits(which):
+    """The half list's own buffers too small: jax-md's bit for the one that overflowed; a full
+    half row keeps its first K owned partners."""
+    spec, pos, active, park, rng = _case(1200, True, False, jnp.float32)
+    nbrs = spec.allocator()(pos)
+    moved = pos + 2e-3
+    update = jax.jit(lambda p, nb: nb.update(p))
+    wide = update(moved, nbrs)
+    assert int(wide.error.code) == 0
+    if which == "cell":
+        small = nbrs.set(cell_list_capacity=nbrs.cell_list_capacity // 3)
+        bit = int(partition.PEC.CELL_LIST_OVERFLOW)
+    else:
+        k = nbrs.max_occupancy // 3
+        small = nbrs.set(max_occupancy=k, idx=nbrs.idx[:, :k])
+        bit = int(partition.PEC.NEIGHBOR_LIST_OVERFLOW)
+    got = update(moved, small)
+    assert int(got.error.code) & bit and bool(got.did_buffer_overflow)
+    if which == "row":
+        np.testing.assert_array_equal(np.asarray(got.idx), np.asarray(wide.idx)[:, :k])
 
 
 def test_parked_slots_do_not_trigger_and_new_ones_do():

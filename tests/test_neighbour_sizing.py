@@ -5,6 +5,7 @@ Both change only which slots exist, never which pairs interact: the forces and t
 evaluation agree with the unmasked list to 1e-9 relative in float64, and every pair of different
 bodies within cutoff + skin is listed.
 """
+import dataclasses
 import math
 
 import jax
@@ -19,7 +20,7 @@ import jaxdem
 from jaxdem import engine
 from jaxdem.contact import hertz_mindlin
 from jaxdem.device import separator as sep_mod
-from jaxdem.neighbours import remap_history, search_positions
+from jaxdem.neighbours import half_rows, half_width, remap_history, search_positions
 from jaxdem.pytree import replace
 
 F64 = jnp.float64
@@ -73,6 +74,7 @@ def test_own_body_members_are_masked_and_every_other_pair_is_listed():
         have = np.zeros((n, n), bool)
         r_, c_ = np.nonzero(idx < n)
         have[r_, idx[r_, c_]] = True
+        have |= have.T  # a half list holds each pair in one of its two rows
         assert np.array_equal(have & want, want)
     assert idx1.shape[1] < idx0.shape[1]  # the point: a narrower list
 
@@ -104,7 +106,11 @@ def test_sizing_lattice_never_folds_in_a_periodic_slice():
     assert count == 18
     g = sep_mod.sizing_lattice(sep.state.particles.capacity, s, spec.box, spec.period)
     assert g[:, 0].max() - g[:, 0].min() <= spec.period - s + 1e-12
-    assert sep.state.nbrs.idx.shape[1] == int(count * spec.capacity_multiplier)
+    # jax-md's full rows are int(count x multiplier) wide; the engine's half list half_width of that
+    full = dataclasses.replace(spec, half=False).allocator()(jnp.asarray(g, sep.system.lo.dtype))
+    assert full.idx.shape[1] == int(count * spec.capacity_multiplier)
+    owned = int(np.max(np.sum(half_rows(np.asarray(full.idx)) < g.shape[0], axis=1)))
+    assert sep.state.nbrs.idx.shape[1] == half_width(full.idx.shape[1], owned)
 
 
 def test_cell_list_capacity_changes_no_force():
