@@ -277,10 +277,37 @@ def xla_flags_section(files: dict) -> str:
     return "\n".join(lines + [""] + ["; ".join(notes) + "."])
 
 
+def half_list_section(files: dict) -> str:
+    """The engine with half neighbour lists against jax-md's full rows, one row per list kind and
+    ``half_list/*.json`` (``experiments.bench_half_list``): best and median of the interleaved
+    rounds for the step, the pair stage, one rebuild and one remap, and the step's speed-up."""
+    lines = ["Case: `experiments/bench_half_list.py` (the drum of bench_drum, settled, then turning; from that one state "
+             "each list allocated afresh and timed in interleaved rounds: `engine.step` in one jitted scan, rebuilds as "
+             "they fall, and the stages alone). `half`: each pair in its owner's row (`neighbours.owns`, the default); "
+             "`full`: jax-md's rows, each pair twice (`build(half_list=False)`).", "",
+             "    python -m experiments.bench_half_list --n 5000 --out experiments/results/bench/half_list/drum_5000.json",
+             "", "| file | N | list | width | step ms, best | step ms, median | pair stage ms | rebuild ms | remap ms | "
+                 "rebuilds in the scan |", "|---|---|---|---|---|---|---|---|---|---|"]
+    notes = []
+    for name, d in sorted(files.items()):
+        best = {}
+        for kind, k in d["kinds"].items():
+            best[kind] = min(k["step_ms_rounds"])
+            lines.append(f"| {name} | {d['N']} | {kind} | {k['width']} | {best[kind]:.2f} | "
+                         f"{float(np.median(k['step_ms_rounds'])):.2f} | {min(k['pair_stage_ms_rounds']):.2f} | "
+                         f"{min(k['rebuild_ms_rounds']):.1f} | {min(k['remap_ms_rounds']):.2f} | "
+                         f"{k['rebuilds_in_scan']} in {d['steps']} |")
+        notes.append(f"{name}: the step {best['full'] / best['half']:.2f}x as fast with the half list "
+                     f"({d['rounds']} rounds, {d['affinity']} cores); positions after the scan differ by at most "
+                     f"{d['max_position_difference_m']:.1e} m")
+    return "\n".join(lines + [""] + ["; ".join(notes) + "."])
+
+
 SECTIONS = {"device": ("device_slice.json", device_section), "drum": ("drum_*.json", drum_section),
             "scaling": ("scaling/drum_*.json", scaling_section),
             "gradient": ("gradient_*.json", gradient_section), "batch": ("batch_*.json", batch_section),
-            "xla_flags": ("xla_flags/*.json", xla_flags_section)}
+            "xla_flags": ("xla_flags/*.json", xla_flags_section),
+            "half_list": ("half_list/*.json", half_list_section)}
 
 
 def render(doc: str, bench: Path, append: bool = True) -> str:

@@ -153,6 +153,19 @@ def test_xla_flags_section_gives_both_settings_and_the_speed_up(tmp_path):
     assert "at most 3.0e-09 m" in out
 
 
+def test_half_list_section_gives_both_lists_and_the_speed_up():
+    from jaxdem.benchmarks import half_list_section
+    kind = lambda width, step, pair: {"width": width, "step_ms_rounds": step, "pair_stage_ms_rounds": pair,
+                                      "rebuild_ms_rounds": [9.0, 8.5], "remap_ms_rounds": [0.7, 0.6],
+                                      "rebuilds_in_scan": 5}
+    d = {"N": 5000, "steps": 200, "rounds": 2, "affinity": 2, "max_position_difference_m": 0.0,
+         "kinds": {"half": kind(17, [3.0, 2.5, 4.0], [2.0, 1.9]), "full": kind(27, [4.0, 5.0, 6.0], [3.8, 3.9])}}
+    out = half_list_section({"drum_5000.json": d})
+    assert "| drum_5000.json | 5000 | half | 17 | 2.50 | 3.00 | 1.90 | 8.5 | 0.60 | 5 in 200 |" in out
+    assert "| drum_5000.json | 5000 | full | 27 | 4.00 | 5.00 | 3.80 | 8.5 | 0.60 | 5 in 200 |" in out
+    assert "the step 1.60x as fast with the half list (2 rounds, 2 cores)" in out
+
+
 def test_library_fusions_reads_the_recorded_flags():
     from jaxdem.benchmarks import library_fusions
     assert library_fusions(None) == "n/a"
