@@ -374,8 +374,27 @@ def grow_neighbours(system: System, state: State, kind: str, extra_capacity: int
     return reallocate(system, state, extra_capacity=extra_capacity, grow_only=True, min_width=width + 1)
 
 
+SHRINK_BELOW = 0.6  # a list whose fullest row holds less than this share of its width is sized afresh
+SHRINK_GAIN = 0.85  # ... and taken only if that makes it at most this share of its width
+_fullest_row_jit = jax.jit(lambda idx: jnp.max(jnp.sum(idx < idx.shape[0], axis=1)))
+
+
+def shrink_neighbours(system: System, state: State) -> State:
+    """``state`` on a list sized afresh from its positions (the allocator's sizing, so it holds
+    them), the cell capacity kept (a cell overflow would cost a recompilation of its own), the pair
+    history moved onto it. Why: a list grown at a dense moment (a bed settling) keeps its width
+    after the flow has loosened, and the pair stage and the rebuild cost grow with the width (the
+    turning drum of ``experiments/bench_drum``, N = 5000: width 21 grown, 17 afresh, step 4.5 against
+    3.6 ms)."""
+    p = state.particles
+    nbrs = system.allocate(search_positions(p.pos, p.active, system.lo, system.park),
+                           min_cell_capacity=int(state.nbrs.cell_list_capacity or 0))
+    return replace(state, nbrs=nbrs, pair_hist=_remap_history_jit(state.nbrs.idx, nbrs.idx, state.pair_hist))
+
+
 def run(system: System, state: State, n_steps: int, segment: int = 200, hooks: Hooks = Hooks(),
-        callback: Callable | None = None, on_reallocate: Callable | None = None, max_retries: int = 8):
+        callback: Callable | None = None, on_reallocate: Callable | None = None, max_retries: int = 8,
+        shrink_below: float = SHRINK_BELOW):
     """The host driver (the one loop every long forward run goes through): advance ``n_steps``
     with ``hooks.step_fn``, segment by segment, re-running any segment whose neighbour list
     overflowed with a larger one; ``check`` (non-finite values, escaped particles) and
@@ -386,10 +405,17 @@ def run(system: System, state: State, n_steps: int, segment: int = 200, hooks: H
     after each accepted segment. An overflow grows only what overflowed and never shrinks the
     rest (``grow_neighbours``); ``on_reallocate(event)`` receives ``{"step", "kind"
     (``overflow_kind``), "width": [before, after], "cell_capacity": [before, after]}`` for each
-    one (each costs a recompilation)."""
+    one (each costs a recompilation).
+
+    A list outgrown by the flow narrows: after two segments in a row that needed no reallocation,
+    a list whose fullest row holds less than ``shrink_below`` of its width is sized afresh
+    (``shrink_neighbours``) and taken if that cuts its width to at most ``SHRINK_GAIN`` of it (an
+    event of kind "shrink"; a width whose fresh sizing was not narrower is not sized again while
+    it stands). ``shrink_below=0`` keeps every width the run reaches."""
     step_fn, observe, host_check = hooks
     done = 0
     series: dict = {}
+    quiet, kept_width = 0, -1  # segments in a row without a reallocation; a width sized afresh in vain
     while done < n_steps:
         n = min(segment, n_steps - done)
         extra = 0
@@ -397,6 +423,7 @@ def run(system: System, state: State, n_steps: int, segment: int = 200, hooks: H
             new, obs = _segment(system, state, n, step_fn, observe)
             if not (int(new.error) & errors.NEIGHBOUR_OVERFLOW):
                 break
+            quiet = -1
             extra = max(8, 2 * extra)
             before = (int(state.nbrs.idx.shape[1]), int(state.nbrs.cell_list_capacity or 0))
             event = {"step": int(new.error_step), "kind": overflow_kind(new.nbrs)}
@@ -410,6 +437,20 @@ def run(system: System, state: State, n_steps: int, segment: int = 200, hooks: H
         if host_check is not None:
             host_check(new)
         state = new
+        quiet += 1
+        width = int(state.nbrs.idx.shape[1])
+        if (shrink_below > 0 and quiet >= 2 and width != kept_width and state.nbrs.cell_list_fn is not None
+                and int(_fullest_row_jit(state.nbrs.idx)) < shrink_below * width):
+            narrow = shrink_neighbours(system, state)
+            if int(narrow.nbrs.idx.shape[1]) <= SHRINK_GAIN * width:
+                cap = int(state.nbrs.cell_list_capacity or 0)
+                state, quiet = narrow, 0
+                if on_reallocate is not None:
+                    on_reallocate({"step": int(state.step), "kind": "shrink",
+                                   "width": [width, int(state.nbrs.idx.shape[1])],
+                                   "cell_capacity": [cap, int(state.nbrs.cell_list_capacity or 0)]})
+            else:
+                kept_width = width
         if obs is not None:
             for k, v in obs.items():
                 series.setdefault(k, []).append(np.asarray(v))

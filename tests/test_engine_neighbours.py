@@ -270,13 +270,41 @@ def test_driver_reports_each_reallocation_and_never_shrinks_a_buffer():
     final, _ = jaxdem.run(system, state, 300, segment=100, on_reallocate=events.append)
     assert events, "the collapsing lattice overflows its first list"
     for e in events:
-        assert e["kind"] in ("row", "cell", "row+cell") and 0 <= e["step"] < 300
+        assert e["kind"] in ("row", "cell", "row+cell", "shrink") and 0 <= e["step"] <= 300
+        if e["kind"] == "shrink":
+            continue
         (w0, w1), (c0, c1) = e["width"], e["cell_capacity"]
         assert w1 >= w0 and c1 >= c0
         assert ("row" not in e["kind"] or w1 > w0) and ("cell" not in e["kind"] or c1 > c0)
         assert e["kind"] != "cell" or w1 == w0  # a cell-only overflow leaves the list's width alone
     assert any(e["kind"] == "cell" for e in events)  # the collapse overflows its cells alone at least once
     assert final.nbrs.idx.shape[1] == events[-1]["width"][1]
+
+
+def test_driver_narrows_an_outgrown_list_and_changes_no_physics():
+    """A list far wider than its fullest row (allocated 3x wide) is sized afresh by the driver
+    after two quiet segments: one "shrink" event, to at most SHRINK_GAIN of the width, the cell
+    capacity kept; the 800-sphere float64 turning drum of test_half_list then ends its 60 steps
+    with the positions, velocities, forces and pair loads of the run that kept the wide list
+    (``shrink_below=0``) to 1e-9 relative."""
+    from test_half_list import _case
+    from jaxdem.engine import SHRINK_GAIN, initial_forces, reallocate
+    system, state = _case(True)
+    wide = initial_forces(system, reallocate(system, state, min_width=3 * int(state.nbrs.idx.shape[1])))
+    w0 = int(wide.nbrs.idx.shape[1])
+    events = []
+    narrow, _ = jaxdem.run(system, wide, 60, segment=10, on_reallocate=events.append)
+    kept, _ = jaxdem.run(system, wide, 60, segment=10, shrink_below=0.0)
+    assert [e["kind"] for e in events] == ["shrink"]
+    (a, b), (c0, c1) = events[0]["width"], events[0]["cell_capacity"]
+    assert a == w0 and b <= SHRINK_GAIN * w0 and b == narrow.nbrs.idx.shape[1] and c1 == c0
+    assert events[0]["step"] == 20 and kept.nbrs.idx.shape[1] == w0
+    for name in ("pos", "vel", "angvel"):
+        x, y = np.asarray(getattr(narrow.particles, name)), np.asarray(getattr(kept.particles, name))
+        np.testing.assert_allclose(x, y, rtol=0, atol=1e-9 * np.abs(y).max())
+    for x, y in ((narrow.force, kept.force), (narrow.torque, kept.torque), (narrow.wall_force, kept.wall_force)):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=0, atol=1e-9 * np.abs(np.asarray(y)).max())
+    assert int(narrow.n_contacts) == int(kept.n_contacts) > 0
 
 
 def test_reallocate_grow_only_keeps_both_buffers():
