@@ -158,7 +158,7 @@ def compact_slots(mask, size: int):
 
 
 def pair_forces(law, p: Particles, materials, idx, hist: ContactHistory, exclude, dt,
-                levels: tuple = (0.25, 1.0, 4.0), period: float = 0.0):
+                levels: tuple = (0.25, 0.5, 1.0, 2.0, 4.0), period: float = 0.0):
     """Force (N, 3) and torque (N, 3) on each particle from its partners; new history; contact count.
 
     The law is evaluated on a compacted buffer of candidate slots (owner slots within reach or
@@ -166,9 +166,12 @@ def pair_forces(law, p: Particles, materials, idx, hist: ContactHistory, exclude
     per particle slot; each step takes the smallest buffer that holds its candidates (``lax.switch``:
     one branch runs per step in a scan; under ``vmap`` every branch runs), and more candidates than
     the largest level fall back to the full evaluation of all slots (systems of at most 16384
-    slots always take it). Every branch gives the same
-    result; a fixed buffer sized for a full bed would cost that bed's price while a device is still
-    filling (a feed-limited run has most slots inactive for most of its time).
+    slots always take it). Every branch gives the same result; a fixed buffer sized for a full
+    bed would cost that bed's price while a device is still filling (a feed-limited run has most
+    slots inactive for most of its time). Levels a factor 2 apart waste at most half the buffer:
+    on the turning drum of ``experiments/bench_drum`` (N = 5000, 1.7 candidates per particle) the
+    pair stage took 1.8 ms with them against 2.3 ms with the ladder (0.25, 1, 4), for 2.4 s more
+    compilation.
     """
     n, k = idx.shape
     cand, j = pair_candidates(p, idx, hist, exclude, law_margin(law), period)
