@@ -407,15 +407,19 @@ def run(system: System, state: State, n_steps: int, segment: int = 200, hooks: H
     (``overflow_kind``), "width": [before, after], "cell_capacity": [before, after]}`` for each
     one (each costs a recompilation).
 
-    A list outgrown by the flow narrows: after two segments in a row that needed no reallocation,
-    a list whose fullest row holds less than ``shrink_below`` of its width is sized afresh
-    (``shrink_neighbours``) and taken if that cuts its width to at most ``SHRINK_GAIN`` of it (an
-    event of kind "shrink"; a width whose fresh sizing was not narrower is not sized again while
-    it stands). ``shrink_below=0`` keeps every width the run reaches."""
+    A list outgrown by the flow narrows: in a run that has not overflowed, after two segments in a
+    row that needed no reallocation and ended with as many active particles, a list whose fullest
+    row holds less than ``shrink_below`` of its width is sized afresh (``shrink_neighbours``) and
+    taken if that cuts its width to at most ``SHRINK_GAIN`` of it (an event of kind "shrink"; a
+    width whose fresh sizing was not narrower is not sized again while it stands). A run that
+    overflows, or whose particle count moves (a feed, an outlet), is filling or changing, and keeps
+    its widths: a list sized for the loaded bed must not be narrowed at an empty start and regrown
+    through the fill (a recompilation each time). ``shrink_below=0`` keeps every width."""
     step_fn, observe, host_check = hooks
     done = 0
     series: dict = {}
     quiet, kept_width = 0, -1  # segments in a row without a reallocation; a width sized afresh in vain
+    overflowed, counts = False, [int(jnp.sum(state.particles.active))]  # active particles after each segment
     while done < n_steps:
         n = min(segment, n_steps - done)
         extra = 0
@@ -423,7 +427,7 @@ def run(system: System, state: State, n_steps: int, segment: int = 200, hooks: H
             new, obs = _segment(system, state, n, step_fn, observe)
             if not (int(new.error) & errors.NEIGHBOUR_OVERFLOW):
                 break
-            quiet = -1
+            quiet, overflowed = -1, True
             extra = max(8, 2 * extra)
             before = (int(state.nbrs.idx.shape[1]), int(state.nbrs.cell_list_capacity or 0))
             event = {"step": int(new.error_step), "kind": overflow_kind(new.nbrs)}
@@ -439,8 +443,9 @@ def run(system: System, state: State, n_steps: int, segment: int = 200, hooks: H
         state = new
         quiet += 1
         width = int(state.nbrs.idx.shape[1])
-        if (shrink_below > 0 and quiet >= 2 and width != kept_width and state.nbrs.cell_list_fn is not None
-                and int(_fullest_row_jit(state.nbrs.idx)) < shrink_below * width):
+        counts = counts[-2:] + [int(jnp.sum(state.particles.active))] if shrink_below > 0 else counts
+        if (shrink_below > 0 and not overflowed and quiet >= 2 and len(set(counts)) == 1 and width != kept_width
+                and state.nbrs.cell_list_fn is not None and int(_fullest_row_jit(state.nbrs.idx)) < shrink_below * width):
             narrow = shrink_neighbours(system, state)
             if int(narrow.nbrs.idx.shape[1]) <= SHRINK_GAIN * width:
                 cap = int(state.nbrs.cell_list_capacity or 0)

@@ -270,9 +270,8 @@ def test_driver_reports_each_reallocation_and_never_shrinks_a_buffer():
     final, _ = jaxdem.run(system, state, 300, segment=100, on_reallocate=events.append)
     assert events, "the collapsing lattice overflows its first list"
     for e in events:
-        assert e["kind"] in ("row", "cell", "row+cell", "shrink") and 0 <= e["step"] <= 300
-        if e["kind"] == "shrink":
-            continue
+        # a run that overflowed keeps its widths: no "shrink"
+        assert e["kind"] in ("row", "cell", "row+cell") and 0 <= e["step"] < 300
         (w0, w1), (c0, c1) = e["width"], e["cell_capacity"]
         assert w1 >= w0 and c1 >= c0
         assert ("row" not in e["kind"] or w1 > w0) and ("cell" not in e["kind"] or c1 > c0)
@@ -305,6 +304,25 @@ def test_driver_narrows_an_outgrown_list_and_changes_no_physics():
     for x, y in ((narrow.force, kept.force), (narrow.torque, kept.torque), (narrow.wall_force, kept.wall_force)):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=0, atol=1e-9 * np.abs(np.asarray(y)).max())
     assert int(narrow.n_contacts) == int(kept.n_contacts) > 0
+
+
+def test_driver_waits_for_a_steady_particle_count_before_narrowing():
+    """A sphere taken out at step 15 (as an outlet would) holds the narrowing back until two
+    segments have ended with the same count: the 3x wide list narrows at step 40, not 20."""
+    from test_half_list import _case
+    from jaxdem.engine import initial_forces, reallocate, step
+    from jaxdem.pytree import replace
+    system, state = _case(True)
+    wide = initial_forces(system, reallocate(system, state, min_width=3 * int(state.nbrs.idx.shape[1])))
+
+    def outlet(system, state):
+        new = step(system, state)
+        p = new.particles
+        return replace(new, particles=replace(p, active=p.active.at[0].set(p.active[0] & (new.step != 15))))
+
+    events = []
+    jaxdem.run(system, wide, 50, segment=10, hooks=jaxdem.engine.Hooks(step_fn=outlet), on_reallocate=events.append)
+    assert [(e["kind"], e["step"]) for e in events] == [("shrink", 40)]
 
 
 def test_reallocate_grow_only_keeps_both_buffers():
