@@ -9,7 +9,9 @@ nu 0.35, e 0.2, mu 0.249, mu_r 0.25); Hertz-Mindlin with tangential history and 
 Protocol: fill (an fcc lattice in the lower part of the drum, no overlaps), settle 12 500 steps
 with the drum at rest, turn the drum at 110 r/min about +x for 10 000 steps, then time 4 000
 steps. The figure is particle-steps per second of the timed part (compilation excluded and
-reported separately).
+reported separately). The turning and timed parts run the driver with
+``shrink_below=engine.SHRINK_BELOW``: the list the settling bed grew is narrowed once the flow
+has loosened it (``engine.shrink_neighbours``; LIGGGHTS' paged lists have no width to narrow).
 
     python -m experiments.bench_drum --n 5000 [--peer [--ranks 1,2]] [--json] [--quick] [--out FILE]
 
@@ -35,7 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxdem
-from jaxdem.engine import _segment
+from jaxdem.engine import SHRINK_BELOW, _segment
 from jaxdem.geometry import CylinderInside, Plane, RigidMotion, Wall
 from jaxdem.pytree import replace
 
@@ -160,20 +162,21 @@ def run_jaxdem(n: int, settle: int, spin_steps: int, timed: int, segment: int = 
     log(f"settled in {t_settle:.1f} s: {settled}")
     system = spin(system, RPM)
     t_spin = time.perf_counter()
-    state, _ = jaxdem.run(system, state, spin_steps, segment=segment)
+    # the turning flow loosens the bed the settling packed: the driver may narrow the list it grew
+    state, _ = jaxdem.run(system, state, spin_steps, segment=segment, shrink_below=SHRINK_BELOW)
     jax.block_until_ready(state)
     t_spin = time.perf_counter() - t_spin
     log(f"spun in {t_spin:.1f} s: {bed_figures(state)}")
 
     samples = []
     t_timed = time.perf_counter()
-    state, _ = jaxdem.run(system, state, timed, segment=segment,
+    state, _ = jaxdem.run(system, state, timed, segment=segment, shrink_below=SHRINK_BELOW,
                           callback=lambda s, _: samples.append(int(s.n_contacts)))
     jax.block_until_ready(state)
     t_timed = time.perf_counter() - t_timed
     final = bed_figures(state)
     n_act = int(np.asarray(state.particles.active).sum())
-    return {"code": "jaxdem", "N": n_act, "drum_length_m": drum_length(n), "dtype": jnp.dtype(dtype).name,
+    return {"code": "jaxdem", "N": n_act, "shrink_below": SHRINK_BELOW, "drum_length_m": drum_length(n), "dtype": jnp.dtype(dtype).name,
             "dt": DT, "steps": timed, "settle_steps": settle, "spin_steps": spin_steps, "segment": segment,
             "neighbour_width": int(state.nbrs.idx.shape[1]), "skin_m": system.neighbour.skin,
             "build_s": t_build, "compile_s": compile_s, "settle_s": t_settle, "spin_s": t_spin,

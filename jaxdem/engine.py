@@ -374,7 +374,7 @@ def grow_neighbours(system: System, state: State, kind: str, extra_capacity: int
     return reallocate(system, state, extra_capacity=extra_capacity, grow_only=True, min_width=width + 1)
 
 
-SHRINK_BELOW = 0.6  # a list whose fullest row holds less than this share of its width is sized afresh
+SHRINK_BELOW = 0.6  # run(shrink_below=...): a list whose fullest row holds less than this share of its width is sized afresh
 SHRINK_GAIN = 0.85  # ... and taken only if that makes it at most this share of its width
 _fullest_row_jit = jax.jit(lambda idx: jnp.max(jnp.sum(idx < idx.shape[0], axis=1)))
 
@@ -394,7 +394,7 @@ def shrink_neighbours(system: System, state: State) -> State:
 
 def run(system: System, state: State, n_steps: int, segment: int = 200, hooks: Hooks = Hooks(),
         callback: Callable | None = None, on_reallocate: Callable | None = None, max_retries: int = 8,
-        shrink_below: float = SHRINK_BELOW):
+        shrink_below: float = 0.0):
     """The host driver (the one loop every long forward run goes through): advance ``n_steps``
     with ``hooks.step_fn``, segment by segment, re-running any segment whose neighbour list
     overflowed with a larger one; ``check`` (non-finite values, escaped particles) and
@@ -414,7 +414,10 @@ def run(system: System, state: State, n_steps: int, segment: int = 200, hooks: H
     width whose fresh sizing was not narrower is not sized again while it stands). A run that
     overflows, or whose particle count moves (a feed, an outlet), is filling or changing, and keeps
     its widths: a list sized for the loaded bed must not be narrowed at an empty start and regrown
-    through the fill (a recompilation each time). ``shrink_below=0`` keeps every width."""
+    through the fill (a recompilation each time). Off by default (``shrink_below=0``: every width
+    the run reaches is kept; a model that sizes its list for a state to come, as the device does
+    for its loaded bed, keeps that size); ``SHRINK_BELOW`` for a run whose flow loosens (a bed
+    settled, then turned)."""
     step_fn, observe, host_check = hooks
     done = 0
     series: dict = {}

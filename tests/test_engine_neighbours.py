@@ -282,18 +282,18 @@ def test_driver_reports_each_reallocation_and_never_shrinks_a_buffer():
 
 def test_driver_narrows_an_outgrown_list_and_changes_no_physics():
     """A list far wider than its fullest row (allocated 3x wide) is sized afresh by the driver
-    after two quiet segments: one "shrink" event, to at most SHRINK_GAIN of the width, the cell
+    (``shrink_below=SHRINK_BELOW``) after two quiet segments: one "shrink" event, to at most SHRINK_GAIN of the width, the cell
     capacity kept; the 800-sphere float64 turning drum of test_half_list then ends its 60 steps
     with the positions, velocities, forces and pair loads of the run that kept the wide list
-    (``shrink_below=0``) to 1e-9 relative."""
+    (the default) to 1e-9 relative."""
     from test_half_list import _case
-    from jaxdem.engine import SHRINK_GAIN, initial_forces, reallocate
+    from jaxdem.engine import SHRINK_BELOW, SHRINK_GAIN, initial_forces, reallocate
     system, state = _case(True)
     wide = initial_forces(system, reallocate(system, state, min_width=3 * int(state.nbrs.idx.shape[1])))
     w0 = int(wide.nbrs.idx.shape[1])
     events = []
-    narrow, _ = jaxdem.run(system, wide, 60, segment=10, on_reallocate=events.append)
-    kept, _ = jaxdem.run(system, wide, 60, segment=10, shrink_below=0.0)
+    narrow, _ = jaxdem.run(system, wide, 60, segment=10, on_reallocate=events.append, shrink_below=SHRINK_BELOW)
+    kept, _ = jaxdem.run(system, wide, 60, segment=10)  # the default keeps every width
     assert [e["kind"] for e in events] == ["shrink"]
     (a, b), (c0, c1) = events[0]["width"], events[0]["cell_capacity"]
     assert a == w0 and b <= SHRINK_GAIN * w0 and b == narrow.nbrs.idx.shape[1] and c1 == c0
@@ -310,7 +310,7 @@ def test_driver_waits_for_a_steady_particle_count_before_narrowing():
     """A sphere taken out at step 15 (as an outlet would) holds the narrowing back until two
     segments have ended with the same count: the 3x wide list narrows at step 40, not 20."""
     from test_half_list import _case
-    from jaxdem.engine import initial_forces, reallocate, step
+    from jaxdem.engine import SHRINK_BELOW, initial_forces, reallocate, step
     from jaxdem.pytree import replace
     system, state = _case(True)
     wide = initial_forces(system, reallocate(system, state, min_width=3 * int(state.nbrs.idx.shape[1])))
@@ -321,7 +321,8 @@ def test_driver_waits_for_a_steady_particle_count_before_narrowing():
         return replace(new, particles=replace(p, active=p.active.at[0].set(p.active[0] & (new.step != 15))))
 
     events = []
-    jaxdem.run(system, wide, 50, segment=10, hooks=jaxdem.engine.Hooks(step_fn=outlet), on_reallocate=events.append)
+    jaxdem.run(system, wide, 50, segment=10, hooks=jaxdem.engine.Hooks(step_fn=outlet), on_reallocate=events.append,
+               shrink_below=SHRINK_BELOW)
     assert [(e["kind"], e["step"]) for e in events] == [("shrink", 40)]
 
 
