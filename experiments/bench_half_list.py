@@ -1,9 +1,12 @@
 """The engine with half neighbour lists (the default) against jax-md's full rows, on one drum state.
 
-The drum of ``bench_drum`` is filled, settled and turned at 110 r/min; from that one state each
+The drum of ``bench_drum`` is filled, settled and turned at 110 r/min (its protocol's settle and
+spin steps by default, so the state is the one its timed part starts from); from that one state each
 list kind is allocated afresh (``engine.reallocate``: widths sized from the same positions) and
 timed in interleaved rounds: ``engine.step`` in one jitted scan of ``--steps`` steps (rebuilds as
-they fall), the pair stage alone, one rebuild (``neighbours.rebuild_dense``) and one history remap.
+they fall), the pair stage alone, one rebuild (``neighbours.rebuild_dense``) and one history remap;
+on the half list also the pair stage with each buffer ladder of ``LADDERS`` (``forces.pair_forces``
+levels).
 
     python -m experiments.bench_half_list --n 5000 --out experiments/results/bench/half_list/drum_5000.json
 """
@@ -21,13 +24,15 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxdem
-from experiments.bench_drum import make_case, spin
+from experiments.bench_drum import PROTOCOL, make_case, spin
 from experiments.bench_gradient import interleaved
 from jaxdem import engine, forces, neighbours
 from jaxdem.benchmarks import emit
 from jaxdem.pytree import replace
 
 KINDS = {"half": True, "full": False}
+# the pair stage's buffer ladders (forces.pair_forces levels), timed on the half list
+LADDERS = {"0.25,1,4": (0.25, 1.0, 4.0), "0.25,0.5,1,2,4": (0.25, 0.5, 1.0, 2.0, 4.0)}
 
 
 def programs(system, state, steps: int):
@@ -42,6 +47,10 @@ def programs(system, state, steps: int):
     scan = jax.jit(lambda s: jax.lax.scan(body, s, None, length=steps))
     pairs = jax.jit(lambda s: forces.pair_forces(system.pair_law, s.particles, system.materials, s.nbrs.idx,
                                                  s.pair_hist, s.exclude, system.dt, period=system.neighbour.period))
+    ladders = {name: jax.jit(lambda s, lv=lv: forces.pair_forces(system.pair_law, s.particles, system.materials,
+                                                                 s.nbrs.idx, s.pair_hist, s.exclude, system.dt,
+                                                                 levels=lv, period=system.neighbour.period))
+               for name, lv in LADDERS.items()}
     spec = system.neighbour
     rebuild = jax.jit(lambda q: neighbours.rebuild_dense(spec, q, nb.cell_list_capacity, nb.max_occupancy))
     t = time.perf_counter()
@@ -50,14 +59,18 @@ def programs(system, state, steps: int):
     compiled.update(pairs=pairs.lower(state).compile(), rebuild=rebuild.lower(sp).compile(),
                     remap=jax.jit(neighbours.remap_history).lower(nb.idx, nb.idx, state.pair_hist).compile())
     args = {"scan": (state,), "pairs": (state,), "rebuild": (sp,), "remap": (nb.idx, nb.idx, state.pair_hist)}
+    if system.neighbour.half:
+        for name, f in ladders.items():
+            compiled[f"ladder {name}"] = f.lower(state).compile()
+            args[f"ladder {name}"] = (state,)
     return compiled, args, compile_s
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=5000)
-    ap.add_argument("--settle", type=int, default=3000)
-    ap.add_argument("--spin", type=int, default=1000)
+    ap.add_argument("--settle", type=int, default=PROTOCOL["settle"])
+    ap.add_argument("--spin", type=int, default=PROTOCOL["spin"])
     ap.add_argument("--steps", type=int, default=200)
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--out", default=None)
@@ -74,8 +87,10 @@ def main(argv=None) -> int:
         compiled, args, compile_s = programs(system, state, a.steps)
         for name, c in compiled.items():
             progs[f"{kind}/{name}"] = (c, args[name])
+        cand, _ = forces.pair_candidates(state.particles, state.nbrs.idx, state.pair_hist, state.exclude,
+                                         forces.law_margin(system.pair_law), system.neighbour.period)
         kinds[kind] = {"width": int(state.nbrs.idx.shape[1]), "cell_capacity": int(state.nbrs.cell_list_capacity),
-                       "compile_s": compile_s}
+                       "compile_s": compile_s, "candidates_per_particle": int(jnp.sum(cand)) / a.n}
     secs = {k: [] for k in progs}
     outs = {}
     for _ in range(a.rounds + 1):  # the first round untimed
@@ -91,6 +106,9 @@ def main(argv=None) -> int:
                  remap_ms_rounds=[1e3 * x for x in secs[f"{kind}/remap"][1:]],
                  rebuilds_in_scan=int(np.sum(np.asarray(rebuilt))),
                  contacts_per_particle_end=2.0 * int(final.n_contacts) / a.n)
+        if kind == "half":
+            d["pair_stage_ms_rounds_by_ladder"] = {name: [1e3 * x for x in secs[f"{kind}/ladder {name}"][1:]]
+                                                   for name in LADDERS}
     pos = {k: np.asarray(outs[f"{k}/scan"][0].particles.pos) for k in KINDS}
     res = {"host": platform.node(), "cpus": os.cpu_count(), "affinity": len(os.sched_getaffinity(0)),
            "xla_flags": os.environ.get("XLA_FLAGS", ""),

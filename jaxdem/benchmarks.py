@@ -280,7 +280,8 @@ def xla_flags_section(files: dict) -> str:
 def half_list_section(files: dict) -> str:
     """The engine with half neighbour lists against jax-md's full rows, one row per list kind and
     ``half_list/*.json`` (``experiments.bench_half_list``): best and median of the interleaved
-    rounds for the step, the pair stage, one rebuild and one remap, and the step's speed-up."""
+    rounds for the step, the pair stage, one rebuild and one remap, and the step's speed-up; the
+    pair stage's best with each buffer ladder where the file has them."""
     lines = ["Case: `experiments/bench_half_list.py` (the drum of bench_drum, settled, then turning; from that one state "
              "each list allocated afresh and timed in interleaved rounds: `engine.step` in one jitted scan, rebuilds as "
              "they fall, and the stages alone). `half`: each pair in its owner's row (`neighbours.owns`, the default); "
@@ -297,9 +298,15 @@ def half_list_section(files: dict) -> str:
                          f"{float(np.median(k['step_ms_rounds'])):.2f} | {min(k['pair_stage_ms_rounds']):.2f} | "
                          f"{min(k['rebuild_ms_rounds']):.1f} | {min(k['remap_ms_rounds']):.2f} | "
                          f"{k['rebuilds_in_scan']} in {d['steps']} |")
-        notes.append(f"{name}: the step {best['full'] / best['half']:.2f}x as fast with the half list "
-                     f"({d['rounds']} rounds, {d['affinity']} cores); positions after the scan differ by at most "
-                     f"{d['max_position_difference_m']:.1e} m")
+        note = (f"{name}: the step {best['full'] / best['half']:.2f}x as fast with the half list "
+                f"({d['rounds']} rounds, {d['affinity']} cores); positions after the scan differ by at most "
+                f"{d['max_position_difference_m']:.1e} m")
+        ladders = d["kinds"]["half"].get("pair_stage_ms_rounds_by_ladder")
+        if ladders:
+            half = d["kinds"]["half"]
+            note += (f"; the half list's pair stage ({half['candidates_per_particle']:.2f} candidates per particle) "
+                     "with the buffer ladder " + ", ".join(f"({lv}) {min(v):.2f} ms" for lv, v in ladders.items()))
+        notes.append(note)
     return "\n".join(lines + [""] + ["; ".join(notes) + "."])
 
 

@@ -164,6 +164,12 @@ def test_half_list_section_gives_both_lists_and_the_speed_up():
     assert "| drum_5000.json | 5000 | half | 17 | 2.50 | 3.00 | 1.90 | 8.5 | 0.60 | 5 in 200 |" in out
     assert "| drum_5000.json | 5000 | full | 27 | 4.00 | 5.00 | 3.80 | 8.5 | 0.60 | 5 in 200 |" in out
     assert "the step 1.60x as fast with the half list (2 rounds, 2 cores)" in out
+    assert "ladder" not in out
+    d["kinds"]["half"].update(candidates_per_particle=1.7, pair_stage_ms_rounds_by_ladder={
+        "0.25,1,4": [2.4, 2.3], "0.25,0.5,1,2,4": [1.9, 1.8]})
+    out = half_list_section({"drum_5000.json": d})
+    assert ("pair stage (1.70 candidates per particle) with the buffer ladder (0.25,1,4) 2.30 ms, "
+            "(0.25,0.5,1,2,4) 1.80 ms") in out
 
 
 def test_library_fusions_reads_the_recorded_flags():
