@@ -44,13 +44,14 @@ def programs(system, state, steps: int):
         new = engine.step(system, c)
         return new, jnp.any(new.nbrs.reference_position != c.nbrs.reference_position)  # a rebuild
 
+    def pair_stage(**levels):
+        return jax.jit(lambda s: forces.pair_forces(system.pair_law, s.particles, system.materials, s.nbrs.idx,
+                                                    s.pair_hist, s.exclude, system.dt, period=system.neighbour.period,
+                                                    **levels))
+
     scan = jax.jit(lambda s: jax.lax.scan(body, s, None, length=steps))
-    pairs = jax.jit(lambda s: forces.pair_forces(system.pair_law, s.particles, system.materials, s.nbrs.idx,
-                                                 s.pair_hist, s.exclude, system.dt, period=system.neighbour.period))
-    ladders = {name: jax.jit(lambda s, lv=lv: forces.pair_forces(system.pair_law, s.particles, system.materials,
-                                                                 s.nbrs.idx, s.pair_hist, s.exclude, system.dt,
-                                                                 levels=lv, period=system.neighbour.period))
-               for name, lv in LADDERS.items()}
+    pairs = pair_stage()
+    ladders = {name: pair_stage(levels=lv) for name, lv in LADDERS.items()}
     spec = system.neighbour
     rebuild = jax.jit(lambda q: neighbours.rebuild_dense(spec, q, nb.cell_list_capacity, nb.max_occupancy))
     t = time.perf_counter()
@@ -91,23 +92,17 @@ def main(argv=None) -> int:
                                          forces.law_margin(system.pair_law), system.neighbour.period)
         kinds[kind] = {"width": int(state.nbrs.idx.shape[1]), "cell_capacity": int(state.nbrs.cell_list_capacity),
                        "compile_s": compile_s, "candidates_per_particle": int(jnp.sum(cand)) / a.n}
-    secs = {k: [] for k in progs}
-    outs = {}
-    for _ in range(a.rounds + 1):  # the first round untimed
-        for k, (c, args) in progs.items():
-            t = time.perf_counter()
-            outs[k] = jax.block_until_ready(c(*args))
-            secs[k].append(time.perf_counter() - t)
+    outs, secs = interleaved({k: (lambda c=c, args=args: c(*args)) for k, (c, args) in progs.items()}, (), a.rounds)
     for kind, d in kinds.items():
         final, rebuilt = outs[f"{kind}/scan"]
-        d.update(step_ms_rounds=[1e3 * x / a.steps for x in secs[f"{kind}/scan"][1:]],
-                 pair_stage_ms_rounds=[1e3 * x for x in secs[f"{kind}/pairs"][1:]],
-                 rebuild_ms_rounds=[1e3 * x for x in secs[f"{kind}/rebuild"][1:]],
-                 remap_ms_rounds=[1e3 * x for x in secs[f"{kind}/remap"][1:]],
+        d.update(step_ms_rounds=[1e3 * x / a.steps for x in secs[f"{kind}/scan"]],
+                 pair_stage_ms_rounds=[1e3 * x for x in secs[f"{kind}/pairs"]],
+                 rebuild_ms_rounds=[1e3 * x for x in secs[f"{kind}/rebuild"]],
+                 remap_ms_rounds=[1e3 * x for x in secs[f"{kind}/remap"]],
                  rebuilds_in_scan=int(np.sum(np.asarray(rebuilt))),
                  contacts_per_particle_end=2.0 * int(final.n_contacts) / a.n)
         if kind == "half":
-            d["pair_stage_ms_rounds_by_ladder"] = {name: [1e3 * x for x in secs[f"{kind}/ladder {name}"][1:]]
+            d["pair_stage_ms_rounds_by_ladder"] = {name: [1e3 * x for x in secs[f"{kind}/ladder {name}"]]
                                                    for name in LADDERS}
     pos = {k: np.asarray(outs[f"{k}/scan"][0].particles.pos) for k in KINDS}
     res = {"host": platform.node(), "cpus": os.cpu_count(), "affinity": len(os.sched_getaffinity(0)),

@@ -321,17 +321,17 @@ _cell_occupancy_jit = jax.jit(cell_occupancy, static_argnums=0)
 
 
 def reallocate(system: System, state: State, extra_capacity: int = 0, grow_only: bool = False,
-               min_width: int = 0) -> State:
+               min_width: int = 0, keep_cells: bool = False) -> State:
     """A new neighbour list for ``state`` sized from its positions (+ ``extra_capacity``, at
     least ``min_width`` wide), with the pair history moved onto it. ``grow_only``: neither the
     list width nor the cell capacity falls below the current list's (an overflow of one must not
     shrink the other: sized afresh from a loose moment, the other would overflow again later,
-    each time a recompilation)."""
+    each time a recompilation); ``keep_cells``: the cell capacity alone does not fall."""
     p = state.particles
-    keep = ({"min_width": max(int(state.nbrs.idx.shape[1]), min_width),
-             "min_cell_capacity": int(state.nbrs.cell_list_capacity or 0)} if grow_only else {"min_width": min_width})
+    cells = int(state.nbrs.cell_list_capacity or 0) if (grow_only or keep_cells) else 0
+    width = max(int(state.nbrs.idx.shape[1]), min_width) if grow_only else min_width
     nbrs = system.allocate(search_positions(p.pos, p.active, system.lo, system.park), extra_capacity=extra_capacity,
-                           **keep)
+                           min_width=width, min_cell_capacity=cells)
     hist = _remap_history_jit(state.nbrs.idx, nbrs.idx, state.pair_hist)
     return replace(state, nbrs=nbrs, pair_hist=hist)
 
@@ -386,10 +386,7 @@ def shrink_neighbours(system: System, state: State) -> State:
     after the flow has loosened, and the pair stage and the rebuild cost grow with the width (the
     turning drum of ``experiments/bench_drum``, N = 5000: width 21 grown, 17 afresh, step 4.5 against
     3.6 ms)."""
-    p = state.particles
-    nbrs = system.allocate(search_positions(p.pos, p.active, system.lo, system.park),
-                           min_cell_capacity=int(state.nbrs.cell_list_capacity or 0))
-    return replace(state, nbrs=nbrs, pair_hist=_remap_history_jit(state.nbrs.idx, nbrs.idx, state.pair_hist))
+    return reallocate(system, state, keep_cells=True)
 
 
 def run(system: System, state: State, n_steps: int, segment: int = 200, hooks: Hooks = Hooks(),
@@ -421,8 +418,10 @@ def run(system: System, state: State, n_steps: int, segment: int = 200, hooks: H
     step_fn, observe, host_check = hooks
     done = 0
     series: dict = {}
-    quiet, kept_width = 0, -1  # segments in a row without a reallocation; a width sized afresh in vain
-    overflowed, counts = False, [int(jnp.sum(state.particles.active))]  # active particles after each segment
+    narrowing = shrink_below > 0
+    overflowed, kept_width = False, -1  # a width sized afresh in vain is not sized again
+    # active particles at the start and after each segment since the start or the last narrowing (the last three)
+    counts = [int(jnp.sum(state.particles.active))] if narrowing else []
     while done < n_steps:
         n = min(segment, n_steps - done)
         extra = 0
@@ -430,7 +429,7 @@ def run(system: System, state: State, n_steps: int, segment: int = 200, hooks: H
             new, obs = _segment(system, state, n, step_fn, observe)
             if not (int(new.error) & errors.NEIGHBOUR_OVERFLOW):
                 break
-            quiet, overflowed = -1, True
+            overflowed = True
             extra = max(8, 2 * extra)
             before = (int(state.nbrs.idx.shape[1]), int(state.nbrs.cell_list_capacity or 0))
             event = {"step": int(new.error_step), "kind": overflow_kind(new.nbrs)}
@@ -444,15 +443,15 @@ def run(system: System, state: State, n_steps: int, segment: int = 200, hooks: H
         if host_check is not None:
             host_check(new)
         state = new
-        quiet += 1
         width = int(state.nbrs.idx.shape[1])
-        counts = counts[-2:] + [int(jnp.sum(state.particles.active))] if shrink_below > 0 else counts
-        if (shrink_below > 0 and not overflowed and quiet >= 2 and len(set(counts)) == 1 and width != kept_width
+        if narrowing and not overflowed:
+            counts = counts[-2:] + [int(jnp.sum(state.particles.active))]
+        if (narrowing and not overflowed and len(counts) == 3 and len(set(counts)) == 1 and width != kept_width
                 and state.nbrs.cell_list_fn is not None and int(_fullest_row_jit(state.nbrs.idx)) < shrink_below * width):
             narrow = shrink_neighbours(system, state)
             if int(narrow.nbrs.idx.shape[1]) <= SHRINK_GAIN * width:
                 cap = int(state.nbrs.cell_list_capacity or 0)
-                state, quiet = narrow, 0
+                state, counts = narrow, counts[-1:]
                 if on_reallocate is not None:
                     on_reallocate({"step": int(state.step), "kind": "shrink",
                                    "width": [width, int(state.nbrs.idx.shape[1])],
