@@ -7,7 +7,8 @@ rewritten from its JSON file; text outside the markers is left alone (``render``
 comparison and listed below it with their file name); ``drum`` (every ``drum_*.json``, written by
 ``experiments.bench_drum --peer``, with the time per particle-step across N); ``gradient`` (every
 ``gradient_*.json``, written by ``experiments.bench_gradient``); ``batch`` (every ``batch_*.json``,
-written by ``experiments.bench_batch``). CLI: ``python -m experiments.bench_report``.
+written by ``experiments.bench_batch``); ``profile`` (every ``profile/*.json``, written by
+``experiments.profile_step``). CLI: ``python -m experiments.bench_report``.
 """
 from __future__ import annotations
 
@@ -310,11 +311,43 @@ def half_list_section(files: dict) -> str:
     return "\n".join(lines + [""] + ["; ".join(notes) + "."])
 
 
+def profile_section(files: dict) -> str:
+    """Per-stage profiles (``profile/*.json``, ``experiments.profile_step``): for each file the
+    wall and thread time per step, then every stage at depth 2 of jaxdem's call chain with its
+    thread microseconds per step and share of the thread time (stages under 1 % pooled), and the
+    five largest thunks."""
+    out = ["Case: `experiments/profile_step.py` (a jitted scan of the step from the benchmark's own state, one "
+           "traced call; `jaxdem.profiling`: each XLA:CPU thunk's time added to the chain of jaxdem functions that "
+           "emitted it). Thread time: the thunks' durations summed; above the wall time where both cores run "
+           "thunks at once. A stage's share of the thread time bounds what shortening it can save.", "",
+           "    python -m experiments.profile_step --case device --out experiments/results/bench/profile/device_slice.json",
+           "    python -m experiments.profile_step --case drum --n 5000 --out experiments/results/bench/profile/drum_5000.json"]
+    for name, d in sorted(files.items()):
+        thread = d["thread_us_per_step"]
+        out += ["", f"**{name}** ({d['case']}; {d['active_spheres']} active spheres, width {d['neighbour_width']}, "
+                    f"{d['affinity']} cores): wall {d['wall_us_per_step'] / 1e3:.2f} ms per step "
+                    f"({_g(d['particle_steps_per_s'])} particle-steps/s), thread {thread / 1e3:.2f} ms; control-flow "
+                    f"containers {d['container_us_per_step'] / 1e3:.2f} ms (not attributed).", "",
+                "| stage (depth 2) | thread us/step | share |", "|---|---|---|"]
+        small = 0.0
+        for stage, us in d["stages_by_depth"]["2"].items():
+            if us < 0.01 * thread:
+                small += us
+                continue
+            out.append(f"| {stage} | {us:.0f} | {100 * us / thread:.1f} % |")
+        out.append(f"| stages under 1 % each | {small:.0f} | {100 * small / thread:.1f} % |")
+        out.append("")
+        out.append("Largest thunks: " + "; ".join(
+            f"{t['thunk']} ({t['opcode']}, {t['source'] or 'no jaxdem frame'}, {t['stage']}) {t['us_per_step']:.0f} us"
+            for t in d["thunks"][:5]) + ".")
+    return "\n".join(out)
+
+
 SECTIONS = {"device": ("device_slice.json", device_section), "drum": ("drum_*.json", drum_section),
             "scaling": ("scaling/drum_*.json", scaling_section),
             "gradient": ("gradient_*.json", gradient_section), "batch": ("batch_*.json", batch_section),
             "xla_flags": ("xla_flags/*.json", xla_flags_section),
-            "half_list": ("half_list/*.json", half_list_section)}
+            "half_list": ("half_list/*.json", half_list_section), "profile": ("profile/*.json", profile_section)}
 
 
 def render(doc: str, bench: Path, append: bool = True) -> str:

@@ -197,12 +197,14 @@ def build(particles: Particles, materials: MaterialTable, dt: float, walls: tupl
 
 # ---------------------------------------------------------------- stages
 
-def contact_forces(system: System, state: State, p: Particles, nbrs):
-    """Stage 3: pair + wall contact forces and gravity on the positions/velocities in ``p``."""
+def contact_forces(system: System, state: State, p: Particles, nbrs, wall_frames=None):
+    """Stage 3: pair + wall contact forces and gravity on the positions/velocities in ``p``
+    (``wall_frames``: the walls' frames at ``p.pos`` and ``state.time``, ``forces.wall_frames``,
+    when the caller has them)."""
     fp, tp, pair_hist, n_contacts = pair_forces(system.pair_law, p, system.materials, nbrs.idx, state.pair_hist,
                                                 state.exclude, system.dt, period=system.neighbour.period)
     fw, tw, wall_hist, wall_force = wall_forces(system.wall_law, system.walls, p, system.materials,
-                                                state.wall_hist, state.time, system.dt)
+                                                state.wall_hist, state.time, system.dt, frames=wall_frames)
     force = fp + fw + p.mass[:, None] * system.gravity
     force = jnp.where(p.active[:, None], force, 0.0)
     torque = jnp.where(p.active[:, None], tp + tw, 0.0)

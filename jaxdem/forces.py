@@ -220,21 +220,28 @@ def pair_forces(law, p: Particles, materials, idx, hist: ContactHistory, exclude
     return force, torque, new_hist, n_contacts
 
 
-def wall_forces(law, walls: tuple, p: Particles, materials, hist: ContactHistory, time, dt):
+def wall_frames(walls: tuple, pos, time):
+    """Every wall's contact frame at every point: ``(d, n, v_w)`` of shapes (W, N), (W, N, 3),
+    (W, N, 3), the signed distance, unit normal and the wall's surface velocity at the closest point
+    (``geometry.walls.wall_contact_frame``) of wall k at ``pos`` (N, 3) at ``time``."""
+    frames = [jax.vmap(lambda x, w=wall: wall_contact_frame(w, x, time))(pos) for wall in walls]
+    return (jnp.stack([f[0] for f in frames]), jnp.stack([f[1] for f in frames]), jnp.stack([f[2] for f in frames]))
+
+
+def wall_forces(law, walls: tuple, p: Particles, materials, hist: ContactHistory, time, dt, frames=None):
     """Forces (N, 3), torques (N, 3) from all walls; new history (N, W); total force on each wall (W, 3).
 
-    Each wall's contact frame (distance, normal, surface velocity) comes from its own shape; the
-    contact law then runs once over the stacked (W, N) inputs, so it is compiled once however many
-    walls there are (one copy per wall cost ~1.3 s of XLA:CPU compile each). Per-wall forces are
-    summed in wall order, as a loop over the walls would."""
+    Each wall's contact frame (distance, normal, surface velocity) comes from its own shape
+    (``wall_frames`` at ``p.pos`` and ``time``; ``frames``: those frames, computed once by a caller
+    that needs them again, as a device's scraper wear does); the contact law then runs once over
+    the stacked (W, N) inputs, so it is compiled once however many walls there are (one copy per
+    wall cost ~1.3 s of XLA:CPU compile each). Per-wall forces are summed in wall order, as a loop
+    over the walls would."""
     if not walls:
         z = jnp.zeros_like(p.pos)
         return z, z, hist, jnp.zeros((0, 3), p.pos.dtype)
     E, nu = materials.youngs, materials.poisson
-    frames = [jax.vmap(lambda x, w=wall: wall_contact_frame(w, x, time))(p.pos) for wall in walls]
-    d = jnp.stack([f[0] for f in frames])                                 # (W, N)
-    n = jnp.stack([f[1] for f in frames])                                 # (W, N, 3)
-    vw = jnp.stack([f[2] for f in frames])                                # (W, N, 3)
+    d, n, vw = wall_frames(walls, p.pos, time) if frames is None else frames  # (W, N), (W, N, 3), (W, N, 3)
     w_wall = jnp.stack([wall.motion.omega * wall.motion.axis for wall in walls])   # (W, 3)
     mw = jnp.asarray([wall.material for wall in walls], jnp.int32)[:, None]        # (W, 1)
     mi = p.material[None, :]                                              # (1, N)

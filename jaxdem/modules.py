@@ -45,6 +45,7 @@ import jax.numpy as jnp
 
 from .engine import State, System, contact_forces, drift as engine_drift, error_bits, half_kick, update_neighbours
 from .errors import ConfigError
+from .forces import wall_frames
 from .pytree import pytree_dataclass, replace, static_field
 
 
@@ -66,6 +67,10 @@ class Context:
     system: System
     state: State
     advance: bool = static_field(default=True)
+    # the walls' contact frames of this step's contact stage ((W, N), (W, N, 3), (W, N, 3);
+    # ``forces.wall_frames``) in ``after``, whose positions and time are the contact stage's; None
+    # elsewhere (a phase that needs them then computes them)
+    wall_frames: tuple | None = None
 
     @property
     def dt(self):
@@ -225,15 +230,17 @@ def loads(system: System, state: State, p, force, torque, ctx: Context):
     return force, torque, tuple(states)
 
 
-def after(system: System, state: State, advance: bool = True) -> State:
+def after(system: System, state: State, advance: bool = True, wall_frames=None) -> State:
     """Phase 6 on a state: every module's ``after`` in order, flags OR-ed into the error bits
     (the first error keeps its step and particle). ``advance`` False (static) registers a state
-    without a step behind it (``ctx.advance``: nothing that integrates over time may advance)."""
+    without a step behind it (``ctx.advance``: nothing that integrates over time may advance).
+    ``wall_frames``: the walls' frames at the state's positions and time (``Context``)."""
     st = _stack(system)
     states = list(state.extra or ())
     p = state.particles
     for k, (m, prm) in enumerate(zip(st.modules, st.params)):
-        ctx = Context(system=system, state=replace(state, particles=p, extra=tuple(states)), advance=advance)
+        ctx = Context(system=system, state=replace(state, particles=p, extra=tuple(states)), advance=advance,
+                      wall_frames=wall_frames)
         p, states[k], flag = m.after(prm, states[k], p, ctx)
         if flag is NO_FLAG:
             continue
@@ -260,7 +267,10 @@ def step(system: System, state: State) -> State:
     nbrs, pair_hist = update_neighbours(system, state, p)
     state = replace(state, nbrs=nbrs, pair_hist=pair_hist)
     state = replace(state, exclude=exclusions(system, state, Context(system=system, state=state)))
-    force, torque, pair_hist, wall_hist, wall_force, n_contacts = contact_forces(system, state, p, nbrs)
+    # once for the contact stage and for ``after``: the kick moves no sphere (members are placed
+    # again from bodies the kick did not move) and the time is this step's
+    frames = wall_frames(system.walls, p.pos, state.time) if system.walls else None
+    force, torque, pair_hist, wall_hist, wall_force, n_contacts = contact_forces(system, state, p, nbrs, frames)
     force, torque, states = loads(system, state, p, force, torque, Context(system=system, state=state))
     state = replace(state, extra=states)
     p = half_kick(p, force, torque, dt)
@@ -269,7 +279,7 @@ def step(system: System, state: State) -> State:
     state = replace(state, particles=p, force=force, torque=torque, pair_hist=pair_hist, wall_hist=wall_hist,
                     wall_force=wall_force, n_contacts=n_contacts, step=state.step + 1, error=error,
                     error_step=error_step, error_particle=error_particle, extra=states)
-    return after(system, state)
+    return after(system, state, wall_frames=frames)
 
 
 @jax.jit

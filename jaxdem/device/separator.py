@@ -400,7 +400,7 @@ def screen_abrasion_power(p, screen: ScreenContact) -> jnp.ndarray:
     return screen.force * safe_norm(vt)
 
 
-def blade_abrasion_power(dp: DeviceParams, walls: tuple, p, time, screen: ScreenContact):
+def blade_abrasion_power(dp: DeviceParams, walls: tuple, p, time, screen: ScreenContact, frames=None):
     """(N,) W/mu each: the Archard sliding power F_n |v_t| of each sphere on the steel scrapers
     (``damage.BLADE_ABRASION``), and its screen power (``screen_abrasion_power``) plus that blade
     power while it touches the screen and a blade at once (``damage.PINCH_ABRASION``).
@@ -410,7 +410,11 @@ def blade_abrasion_power(dp: DeviceParams, walls: tuple, p, time, screen: Screen
     velocity v_w at the closest point), the overlap delta = r - d, its elastic Hertz force against
     steel, and v_t the tangential part of the contact point's slip v + w x ((r - delta)(-n)) - v_w,
     as ``forces.wall_forces`` takes it. Walls added in wall order. Guarded norms: finite gradients
-    at v_t = 0. Without steel scrapers both are the zero powers (blade) and zero (pinch)."""
+    at v_t = 0. Without steel scrapers both are the zero powers (blade) and zero (pinch).
+    ``frames``: every wall's frame at ``p.pos`` and ``time`` (``forces.wall_frames``), as the
+    composed step's contact stage computed them (``modules.Context.wall_frames``); None computes
+    the scrapers' own. Why: the scrapers' helical SDF and its gradient cost as much as every
+    other wall's frame together (profile of the loaded slice, ``experiments.profile_step``)."""
     blades = [k for k in dp.scraper_walls if k in dp.steel_walls]
     screen_power = screen_abrasion_power(p, screen)
     if not blades:
@@ -420,7 +424,10 @@ def blade_abrasion_power(dp: DeviceParams, walls: tuple, p, time, screen: Screen
     blade_power = jnp.zeros_like(screen_power)
     blade_force = jnp.zeros_like(screen_power)
     for k in blades:
-        d, n, vw = jax.vmap(lambda x, w=walls[k]: wall_contact_frame(w, x, time))(p.pos)
+        if frames is None:
+            d, n, vw = jax.vmap(lambda x, w=walls[k]: wall_contact_frame(w, x, time))(p.pos)
+        else:
+            d, n, vw = frames[0][k], frames[1][k], frames[2][k]
         overlap = jnp.where(p.active, p.radius - d, 0.0)
         force = hertz_force(est, p.radius, overlap)
         arm = (p.radius - jnp.maximum(overlap, 0.0))[:, None]
@@ -541,7 +548,7 @@ def _after(dp: DeviceParams, ds: DeviceState, p, ctx):
                         jnp.argmax(lost).astype(jnp.int32))
     screen = screen_contact(dp, p)
     peak, compression = load_stage(dp, ds, state, p, screen)  # before anything leaves, so the last contact counts
-    blade_power, pinch_power = blade_abrasion_power(dp, system.walls, p, state.time, screen)
+    blade_power, pinch_power = blade_abrasion_power(dp, system.walls, p, state.time, screen, ctx.wall_frames)
     dmg = damage_mod.update(dp.damage, ds.damage, state.wall_hist.max_overlap, dp.steel_estar[p.material], p.radius,
                             dp.steel_walls, p.active, impact_speed_now=state.wall_hist.impact_speed, mass=p.mass,
                             abrasion_power=screen_abrasion_power(p, screen), dt=system.dt if ctx.advance else 0.0,
