@@ -8,7 +8,8 @@ comparison and listed below it with their file name); ``drum`` (every ``drum_*.j
 ``experiments.bench_drum --peer``, with the time per particle-step across N); ``gradient`` (every
 ``gradient_*.json``, written by ``experiments.bench_gradient``); ``batch`` (every ``batch_*.json``,
 written by ``experiments.bench_batch``); ``profile`` (every ``profile/*.json``, written by
-``experiments.profile_step``). CLI: ``python -m experiments.bench_report``.
+``experiments.profile_step``); ``profile_gradient`` (``profile/gradient/*.json``, its
+``--case gradient``). CLI: ``python -m experiments.bench_report``.
 """
 from __future__ import annotations
 
@@ -343,11 +344,44 @@ def profile_section(files: dict) -> str:
     return "\n".join(out)
 
 
+def profile_gradient_section(files: dict) -> str:
+    """Per-stage profiles of the gradient programs (``profile/gradient/*.json``,
+    ``experiments.profile_step --case gradient``): each stage at depth 2 below ``engine.step`` with
+    its thread microseconds per step in the forward run, forward mode and checkpointed reverse
+    mode, and the two gradient modes' multiples of the forward stage (stages under 1 % of the
+    forward-mode thread time pooled)."""
+    out = ["Case: `experiments/profile_step.py --case gradient` (bench_gradient's three programs, each traced once; "
+           "thread us per step by stage below `engine.step`; the reverse pass's transposed operations carry the "
+           "rollout's frame, so they sit under `rollout / one_segment`).", "",
+           "    python -m experiments.profile_step --case gradient --out experiments/results/bench/profile/gradient/float32.json"]
+    for name, d in sorted(files.items()):
+        prog = d["programs"]
+        fwd, fm, ck = (prog[k] for k in ("forward", "forward_mode", "checkpointed"))
+        out += ["", f"**{name}** ({d['case']}; {d['affinity']} cores): wall per step forward "
+                    f"{fwd['wall_us_per_step']:.0f} us, forward mode {fm['wall_us_per_step']:.0f} us "
+                    f"({fm['wall_us_per_step'] / fwd['wall_us_per_step']:.2f}x), checkpointed {ck['wall_us_per_step']:.0f} us "
+                    f"({ck['wall_us_per_step'] / fwd['wall_us_per_step']:.2f}x).", "",
+                "| stage (depth 2) | forward us | forward mode us (x) | checkpointed us (x) |", "|---|---|---|---|"]
+        stages = [p_["stages_by_depth"]["2"] for p_ in (fwd, fm, ck)]
+        keys = sorted(set().union(*stages), key=lambda k: -stages[1].get(k, 0.0))
+        small = [0.0, 0.0, 0.0]
+        for k in keys:
+            v = [st.get(k, 0.0) for st in stages]
+            if v[1] < 0.01 * fm["thread_us_per_step"] and v[2] < 0.01 * ck["thread_us_per_step"]:
+                small = [a + b for a, b in zip(small, v)]
+                continue
+            x = lambda a: f" ({a / v[0]:.1f}x)" if v[0] > 0 else ""
+            out.append(f"| {k} | {v[0]:.0f} | {v[1]:.0f}{x(v[1])} | {v[2]:.0f}{x(v[2])} |")
+        out.append(f"| stages under 1 % each | {small[0]:.0f} | {small[1]:.0f} | {small[2]:.0f} |")
+    return "\n".join(out)
+
+
 SECTIONS = {"device": ("device_slice.json", device_section), "drum": ("drum_*.json", drum_section),
             "scaling": ("scaling/drum_*.json", scaling_section),
             "gradient": ("gradient_*.json", gradient_section), "batch": ("batch_*.json", batch_section),
             "xla_flags": ("xla_flags/*.json", xla_flags_section),
-            "half_list": ("half_list/*.json", half_list_section), "profile": ("profile/*.json", profile_section)}
+            "half_list": ("half_list/*.json", half_list_section), "profile": ("profile/*.json", profile_section),
+            "profile_gradient": ("profile/gradient/*.json", profile_gradient_section)}
 
 
 def render(doc: str, bench: Path, append: bool = True) -> str:

@@ -112,20 +112,29 @@ def trace_thunks(log_dir: str | Path) -> dict:
     return {k: (tot[k], cnt[k]) for k in tot}
 
 
-def stage_name(frames: tuple, depth: int, skip: int = 1) -> str:
+def stage_name(frames: tuple, depth: int, skip: int = 1, below: str | None = None) -> str:
     """The chain of function names ``frames[skip:skip + depth]`` joined by " / " (``skip`` drops
-    the step function itself; lambdas are left out); ``NO_FRAME`` for an empty chain, the step's own name when the
-    instruction sits in the step function directly."""
+    the step function itself; lambdas are left out); ``NO_FRAME`` for an empty chain, the step's
+    own name when the instruction sits in the step function directly. ``below``: the names after
+    the first frame of the function so named instead (``skip`` unused; a rollout's chain is
+    ``rollout / one_segment / step / ...``), and for an instruction outside it its own chain with
+    repeats in a row merged (the transposed operations of a reverse pass)."""
     if not frames:
         return NO_FRAME
     # a lambda or a local helper names no stage of its own: it is shown under its enclosing function
     names = [fn.split(".<locals>.")[-1] for _, fn, _ in frames if not fn.endswith("<lambda>")]
     if not names:  # lambdas only: the innermost one's enclosing function
         return frames[-1][1].split(".<locals>.")[0]
+    if below is not None:
+        if below in names:
+            return " / ".join(names[names.index(below) + 1:][:depth]) or below
+        merged = [nm for k, nm in enumerate(names) if k == 0 or nm != names[k - 1]]
+        return " / ".join(merged[:depth])
     return " / ".join(names[skip:skip + depth]) or names[0]
 
 
-def attribute(stacks: dict, thunks: dict, steps: int, depth: int = 3, skip: int = 1, top: int = 40) -> dict:
+def attribute(stacks: dict, thunks: dict, steps: int, depth: int = 3, skip: int = 1, top: int = 40,
+              below: str | None = None) -> dict:
     """Thread us per step of each stage (``stage_name`` at ``depth``), of the containers and of
     thunks not in the module (the runtime's own events are not counted), from ``hlo_call_stacks``
     and ``trace_thunks``; and the ``top`` thunks by time, each with its opcode, stage, innermost
@@ -140,7 +149,7 @@ def attribute(stacks: dict, thunks: dict, steps: int, depth: int = 3, skip: int 
         if opcode in CONTAINERS:
             container += us
             continue
-        stage = stage_name(frames, depth, skip)
+        stage = stage_name(frames, depth, skip, below)
         stages[stage] += us
         where = f"{frames[-1][0]}:{frames[-1][2]}" if frames else ""
         rows.append({"thunk": name, "opcode": opcode, "stage": stage, "source": where, "calls": int(calls),
@@ -151,10 +160,11 @@ def attribute(stacks: dict, thunks: dict, steps: int, depth: int = 3, skip: int 
 
 
 def profile_stages(compiled, args: tuple, steps: int, depth: int = 3, skip: int = 1, repeats: int = 3,
-                   package: str = "jaxdem") -> dict:
+                   package: str = "jaxdem", top: int = 40, below: str | None = None) -> dict:
     """Profile of ``compiled(*args)`` (a compiled program of ``steps`` steps, e.g. a jitted scan
     ``.lower(...).compile()``): called once untraced, its wall time the best of ``repeats`` calls,
-    then once traced and attributed (``attribute``; frames of ``package``'s files). Returns strict-JSON-ready
+    then once traced and attributed (``attribute``; frames of ``package``'s files; the ``top`` thunks;
+    ``below``, ``skip``: ``stage_name``). Returns strict-JSON-ready
     ``{"wall_us_per_step", "thread_us_per_step", "container_us_per_step", "stages": {stage: us},
     "depth", "steps"}``, stages in decreasing order."""
     if steps <= 0:
@@ -169,7 +179,7 @@ def profile_stages(compiled, args: tuple, steps: int, depth: int = 3, skip: int 
         with jax.profiler.trace(log_dir, create_perfetto_trace=True):
             jax.block_until_ready(compiled(*args))
         thunks = trace_thunks(log_dir)
-    res = attribute(hlo_call_stacks(compiled.as_text(), package), thunks, steps, depth, skip)
+    res = attribute(hlo_call_stacks(compiled.as_text(), package), thunks, steps, depth, skip, top, below)
     return {"steps": int(steps), "depth": int(depth), "wall_us_per_step": 1e6 * wall / steps,
             "thread_us_per_step": float(sum(res["stages"].values())), **res}
 

@@ -62,6 +62,11 @@ def test_stage_names_drop_lambdas_and_the_step_itself():
     assert profiling.stage_name(frames[:1], 2) == "step"
     assert profiling.stage_name((), 2) == profiling.NO_FRAME
     assert profiling.coarse({"a / b": 1.0, "a / c": 2.0, "d": 0.5}, 1) == {"a": 3.0, "d": 0.5}
+    # in a rollout: the names below the first ``step``; outside it, the chain with repeats merged
+    rolled = (("engine.py", "rollout", 1), ("engine.py", "rollout.<locals>.one_segment", 2),
+              ("engine.py", "rollout.<locals>.one_segment", 3)) + frames
+    assert profiling.stage_name(rolled, 2, below="step") == "contact_forces / evaluate"
+    assert profiling.stage_name(rolled[:3], 2, below="step") == "rollout / one_segment"
 
 
 def test_attribution_puts_the_work_where_it_is_and_skips_containers():
@@ -108,3 +113,23 @@ def test_profile_section_lists_stages_with_shares():
     assert "| after / _after | 295 | 29.5 % |" in out
     assert "| stages under 1 % each | 5 | 0.5 % |" in out
     assert "wall 0.80 ms per step" in out and "f (fusion, forces.py:1, contact_forces) 300 us" in out
+
+
+def test_profile_gradient_section_gives_each_mode_and_its_multiple_of_the_forward_stage():
+    from jaxdem.benchmarks import profile_gradient_section
+
+    def prog(wall, stages):
+        return {"wall_us_per_step": wall, "thread_us_per_step": sum(stages.values()), "container_us_per_step": 0.0,
+                "stages_by_depth": {"2": stages}}
+    d = {"case": "c", "affinity": 2, "programs": {
+        "forward": prog(500.0, {"contact_forces / wall_forces": 100.0, "contact_forces / pair_forces": 300.0}),
+        "forward_mode": prog(2000.0, {"contact_forces / wall_forces": 600.0, "contact_forces / pair_forces": 1200.0,
+                                      "drift": 1.0}),
+        "checkpointed": prog(4000.0, {"contact_forces / wall_forces": 300.0, "contact_forces / pair_forces": 900.0,
+                                      "rollout": 2000.0, "drift": 2.0})}}
+    out = profile_gradient_section({"float32.json": d})
+    assert "forward mode 2000 us (4.00x), checkpointed 4000 us (8.00x)" in out
+    assert "| contact_forces / wall_forces | 100 | 600 (6.0x) | 300 (3.0x) |" in out
+    assert "| contact_forces / pair_forces | 300 | 1200 (4.0x) | 900 (3.0x) |" in out
+    assert "| rollout | 0 | 0 | 2000 |" in out
+    assert "| stages under 1 % each | 0 | 1 | 2 |" in out
