@@ -71,6 +71,32 @@ def test_mass_balance_every_step(fed_run):
         assert (ext[body == b] == 2).all()
 
 
+def test_cached_fragment_labels_are_the_fresh_labels_at_every_step(fed_run):
+    """The device step reuses the last step's fragment labels while no bond broke and no sphere
+    came or went (``separator.fragment_labels_cached``). Over the fed run (bodies fed, cubes
+    breaking, flesh sieved, pieces at the outlet), at every step the labels it kept are the labels
+    ``bonds.fragment_labels`` gives afresh for the spheres they were computed for, and both the
+    reused and the recomputed path were taken."""
+    from jaxdem.bonds import fragment_labels
+    from jaxdem.device.separator import FRAGMENT_ITERATIONS
+    from jaxdem.engine import Hooks
+    sep = fed_run[0]
+    n = sep.state.particles.capacity
+
+    def observe(system, st):
+        ds = device_state(system, st)
+        fresh = fragment_labels(mixture.bonds_params(system), mixture.bonds_state(system, st), ds.labels_active, n,
+                                FRAGMENT_ITERATIONS)
+        return {"same": jnp.all(fresh == ds.labels), "broken": ds.labels_broken, "active": ds.labels_active}
+
+    _, s = run(sep.system, sep.state, sep.steps(0.02, 200), 200, Hooks(sep.step, observe, None))
+    assert bool(np.all(s["same"]))
+    act, broken = np.asarray(s["active"]), np.asarray(s["broken"])
+    kept = (broken[1:] == broken[:-1]) & np.all(act[1:] == act[:-1], axis=1)
+    assert 0 < kept.sum() < len(kept)
+    assert broken[-1] > 0
+
+
 def mats_index(name):
     return jaxdem.paper_materials().index(name)
 

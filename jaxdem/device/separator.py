@@ -69,6 +69,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import lax
 
 from .. import bonds as bonds_mod
 from .. import errors
@@ -300,6 +301,9 @@ class DeviceState:
     balance_step: jnp.ndarray  # () int32 first step whose counts did not balance (-1: none)
     compression: jnp.ndarray  # () N, elastic normal force the mixture exerts on the screen (last step)
     damage: damage_mod.DamageState  # closed loading events' sum F_k^m per sphere (N,), last overlaps (N, W)
+    labels: jnp.ndarray  # (N,) int32 flesh-fragment labels of the last device step (``fragment_labels_cached``)
+    labels_active: jnp.ndarray  # (N,) bool, the active spheres ``labels`` were computed for
+    labels_broken: jnp.ndarray  # () int32, the bonds' broken count ``labels`` were computed at (-1: never)
 
 
 def initial_device_state(particles, dtype, n_walls: int, damage=None) -> DeviceState:
@@ -310,7 +314,9 @@ def initial_device_state(particles, dtype, n_walls: int, damage=None) -> DeviceS
                        exit_time=jnp.full((n,), -1.0, dtype), peak_force=jnp.zeros((n,), dtype),
                        fed_n=zi, juice_n=zi, out_n=zi, inside_n=zi, fed_m=zf, juice_m=zf, out_m=zf, inside_m=zf,
                        balance_step=jnp.full((), -1, jnp.int32), compression=jnp.zeros((), dtype),
-                       damage=damage_mod.init(damage, n, n_walls, dtype))
+                       damage=damage_mod.init(damage, n, n_walls, dtype),
+                       labels=jnp.arange(n, dtype=jnp.int32), labels_active=jnp.zeros((n,), bool),
+                       labels_broken=jnp.full((), -1, jnp.int32))
 
 
 # ---------------------------------------------------------------- the device step
@@ -439,12 +445,38 @@ def blade_abrasion_power(dp: DeviceParams, walls: tuple, p, time, screen: Screen
     return blade_power, jnp.where(pinched, screen_power + blade_power, 0.0)
 
 
-def groups(system: System, state: State, p):
-    """(N,) int32 the piece each sphere leaves with: a seed's clump (N + clump index) or its flesh
-    fragment's label (< N, ``bonds.fragment_labels``; a sphere alone labels itself); ids < 2N + 1."""
+def fragment_labels_cached(system: System, state: State, p, ds: DeviceState):
+    """``(labels, broken)``: the (N,) int32 flesh-fragment labels of ``p`` (``bonds.fragment_labels``;
+    each sphere its own label without bonds) and the bonds' broken count they hold for.
+
+    The labels are a function of the intact bonds and the active spheres only. Bonds only ever
+    break, and ``BondState.n_broken`` counts every break, so an unchanged count and an unchanged
+    active set mean the same intact bonds between the same spheres: the labels of the last device
+    step (``ds.labels``) are then the labels, exactly, and the propagation (``FRAGMENT_ITERATIONS``
+    passes of two scatters over every bond; 163 us of a 3.4 ms step of the loaded slice,
+    ``experiments.profile_step``) is skipped (``lax.cond``; in a vmapped batch both branches run,
+    as before)."""
     n = p.capacity
     bp = mixture_mod.bonds_params(system)
-    if bp is not None:
+    if bp is None:
+        return jnp.arange(n, dtype=jnp.int32), jnp.zeros((), jnp.int32)
+    bs = mixture_mod.bonds_state(system, state)
+    broken = jnp.asarray(bs.n_broken, jnp.int32)
+    same = (broken == ds.labels_broken) & jnp.all(p.active == ds.labels_active)
+    labels = lax.cond(same, lambda: ds.labels,
+                      lambda: bonds_mod.fragment_labels(bp, bs, p.active, n, FRAGMENT_ITERATIONS))
+    return labels, broken
+
+
+def groups(system: System, state: State, p, labels=None):
+    """(N,) int32 the piece each sphere leaves with: a seed's clump (N + clump index) or its flesh
+    fragment's label (< N, ``bonds.fragment_labels``, or ``labels`` when given; a sphere alone
+    labels itself); ids < 2N + 1."""
+    n = p.capacity
+    bp = mixture_mod.bonds_params(system)
+    if labels is not None:
+        pass
+    elif bp is not None:
         labels = bonds_mod.fragment_labels(bp, mixture_mod.bonds_state(system, state), p.active, n,
                                            FRAGMENT_ITERATIONS)
     else:
@@ -553,7 +585,9 @@ def _after(dp: DeviceParams, ds: DeviceState, p, ctx):
                             dp.steel_walls, p.active, impact_speed_now=state.wall_hist.impact_speed, mass=p.mass,
                             abrasion_power=screen_abrasion_power(p, screen), dt=system.dt if ctx.advance else 0.0,
                             blade_power=blade_power, pinch_power=pinch_power)
-    group = groups(system, state, p)
+    labels, broken = fragment_labels_cached(system, state, p, ds)
+    labels_active = p.active
+    group = groups(system, state, p, labels)
     juice = sieve_stage(dp, p, group) & ~lost
     out = outlet_stage(dp, p, x_fed, group, juice | lost)
     leave = juice | out
@@ -574,7 +608,8 @@ def _after(dp: DeviceParams, ds: DeviceState, p, ctx):
     balance_step = jnp.where((ds.balance_step < 0) & ~ok, state.step, ds.balance_step)
     ds = DeviceState(prev_active=active, x_fed=x_fed, exit=exit_code, exit_time=exit_time, peak_force=peak,
                      fed_n=fed_n, juice_n=juice_n, out_n=out_n, inside_n=inside_n, fed_m=fed_m, juice_m=juice_m,
-                     out_m=out_m, inside_m=inside_m, balance_step=balance_step, compression=compression, damage=dmg)
+                     out_m=out_m, inside_m=inside_m, balance_step=balance_step, compression=compression, damage=dmg,
+                     labels=labels, labels_active=labels_active, labels_broken=broken)
     return p, ds, flag
 
 
