@@ -473,14 +473,10 @@ def groups(system: System, state: State, p, labels=None):
     fragment's label (< N, ``bonds.fragment_labels``, or ``labels`` when given; a sphere alone
     labels itself); ids < 2N + 1."""
     n = p.capacity
-    bp = mixture_mod.bonds_params(system)
-    if labels is not None:
-        pass
-    elif bp is not None:
-        labels = bonds_mod.fragment_labels(bp, mixture_mod.bonds_state(system, state), p.active, n,
-                                           FRAGMENT_ITERATIONS)
-    else:
-        labels = jnp.arange(n, dtype=jnp.int32)
+    if labels is None:
+        bp = mixture_mod.bonds_params(system)
+        labels = (jnp.arange(n, dtype=jnp.int32) if bp is None else
+                  bonds_mod.fragment_labels(bp, mixture_mod.bonds_state(system, state), p.active, n, FRAGMENT_ITERATIONS))
     cp = mixture_mod.clumps_params(system)
     if cp is None or cp.count == 0:
         return labels
