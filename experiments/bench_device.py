@@ -21,8 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import resource
 import time
 from pathlib import Path
@@ -32,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdem import engine
+from jaxdem.benchmarks import host_info
 from jaxdem.device import separator as sep_mod
 from jaxdem.forces import pair_forces, wall_forces
 from jaxdem.neighbours import remap_history, search_positions
@@ -110,6 +109,15 @@ def timed_steps(sep, state, n: int, segment: int) -> dict:
             "rebuilds_jaxmd": int(changed_jm.sum()), "rebuild_steps_counted": segment, **stages(sep, state)}
 
 
+def loaded_slice(cfg, load_time: float, segment: int = 200):
+    """``(separator, state, fill seconds)``: ``cfg`` built at the centre (110 r/min, 3 mm, 5 deg,
+    plan 0, float32) and its feed run for ``load_time`` s through the production driver."""
+    sep = sep_mod.build_separator(cfg, 110.0, 3.0, 5.0, plan=0)
+    t = time.perf_counter()
+    state, _ = engine.run(sep.system, sep.state, sep.steps(load_time, segment), segment, sep.hooks)
+    return sep, state, time.perf_counter() - t
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--load-time", type=float, default=0.4)
@@ -125,19 +133,13 @@ def main(argv=None) -> int:
     cfg = sep_mod.CONFIGS[a.config]
     if a.pulp_cohesion is not None:
         cfg = dataclasses.replace(cfg, pulp_cohesion=a.pulp_cohesion, pulp_drain=a.pulp_drain)
-    sep = sep_mod.build_separator(cfg, 110.0, 3.0, 5.0, plan=0)
-    t = time.perf_counter()
-    state, _ = engine.run(sep.system, sep.state, sep.steps(a.load_time, a.segment), a.segment, sep.hooks)
-    fill_s = time.perf_counter() - t
+    sep, state, fill_s = loaded_slice(cfg, a.load_time, a.segment)
     fill_steps = int(state.step)
     runs = [timed_steps(sep, state, a.timed, a.segment)]
     print(json.dumps(runs[-1]), flush=True)
-    res = {"case": f"{cfg.name}, centre 110 r/min / 3 mm / 5 deg, plan 0, float32", "host": platform.node(),
+    res = {"case": f"{cfg.name}, centre 110 r/min / 3 mm / 5 deg, plan 0, float32", **host_info(),
            "pulp_cohesion": cfg.pulp_cohesion, "pulp_drain_m": cfg.pulp_drain,
-           "cpu": next((ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name")),
-                       platform.processor()),
-           "cpus": os.cpu_count(), "affinity": len(os.sched_getaffinity(0)), "backend": jax.default_backend(),
-           "jax": jax.__version__, "xla_flags": os.environ.get("XLA_FLAGS", ""), "load_time_s": a.load_time, "fill": {"steps": fill_steps, "wall_s": fill_s},
+           "load_time_s": a.load_time, "fill": {"steps": fill_steps, "wall_s": fill_s},
            "spheres": int(state.particles.capacity), "dt_s": float(sep.system.dt),
            "skin_m": sep.system.neighbour.skin, "cutoff_m": sep.system.neighbour.cutoff,
            "built_width": int(sep.state.nbrs.idx.shape[1]), "runs": runs,

@@ -23,25 +23,22 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import os
-import platform
 
 import jax
 import jax.numpy as jnp
 
 import jaxdem
 from jaxdem import engine, profiling
-from jaxdem.benchmarks import emit
+from jaxdem.benchmarks import emit, host_info
 
 DEPTHS = (1, 2, 4)
 
 
 def device_case(load_time: float, segment: int = 200):
+    from experiments.bench_device import loaded_slice
     from jaxdem.device import separator as sep_mod
     cfg = dataclasses.replace(sep_mod.CONFIGS["slice-closed"], pulp_cohesion=0.0, pulp_drain=0.01068)
-    sep = sep_mod.build_separator(cfg, 110.0, 3.0, 5.0, plan=0)
-    steps = sep.steps(load_time, segment)
-    state, _ = engine.run(sep.system, sep.state, steps, segment, sep.hooks)
+    sep, state, _ = loaded_slice(cfg, load_time, segment)
     state, _ = engine.run(sep.system, state, 2 * segment, segment, sep.hooks)
     case = f"{cfg.name}, centre 110 r/min / 3 mm / 5 deg, plan 0, float32, after {load_time} s of feed"
     return sep.system, state, sep.step, case
@@ -83,10 +80,12 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=200)
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
-    host = {"host": platform.node(),
-            "cpu": next((ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name")),
-                        platform.processor()),
-            "affinity": len(os.sched_getaffinity(0)), "jax": jax.__version__, "xla_flags": os.environ.get("XLA_FLAGS", "")}
+    for name, value, low in (("--n", a.n, 1), ("--settle", a.settle, 0), ("--spin", a.spin, 0), ("--steps", a.steps, 1)):
+        if value < low:
+            ap.error(f"{name}: must be >= {low}, got {value}")
+    if not a.load_time > 0:
+        ap.error(f"--load-time: must be > 0 s, got {a.load_time}")
+    host = host_info()
     if a.case == "gradient":
         emit({**gradient_programs(), **host}, a.out)
         return 0

@@ -14,8 +14,12 @@ written by ``experiments.bench_batch``); ``profile`` (every ``profile/*.json``, 
 from __future__ import annotations
 
 import json
+import os
+import platform
 import re
 from pathlib import Path
+
+import jax
 
 import numpy as np
 
@@ -23,6 +27,15 @@ from .xla_flags import CPU_FLAGS
 
 #: the XLA:CPU flag that selects the YNNPACK library fusions (jaxdem.xla_flags sets it empty)
 YNN_FLAG = CPU_FLAGS[0][0]
+
+
+def host_info() -> dict:
+    """The machine a bench ran on, for its JSON: host name, CPU model, CPU count, the cores this
+    process may use, JAX backend and version, and ``XLA_FLAGS``."""
+    cpu = next((ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name")),
+               platform.processor()) if Path("/proc/cpuinfo").exists() else platform.processor()
+    return {"host": platform.node(), "cpu": cpu, "cpus": os.cpu_count(), "affinity": len(os.sched_getaffinity(0)),
+            "backend": jax.default_backend(), "jax": jax.__version__, "xla_flags": os.environ.get("XLA_FLAGS", "")}
 
 
 def emit(result: dict, out: str | None) -> None:

@@ -133,3 +133,12 @@ def test_profile_gradient_section_gives_each_mode_and_its_multiple_of_the_forwar
     assert "| contact_forces / pair_forces | 300 | 1200 (4.0x) | 900 (3.0x) |" in out
     assert "| rollout | 0 | 0 | 2000 |" in out
     assert "| stages under 1 % each | 0 | 1 | 2 |" in out
+
+
+@pytest.mark.parametrize("argv, field", [(["--steps", "0"], "--steps"), (["--n", "0"], "--n"),
+                                         (["--settle", "-1"], "--settle"), (["--load-time", "0"], "--load-time")])
+def test_profile_step_refuses_bad_values_naming_the_option(argv, field, capsys):
+    from experiments.profile_step import main
+    with pytest.raises(SystemExit):
+        main(argv)
+    assert field in capsys.readouterr().err

@@ -85,7 +85,7 @@ from ..errors import ConfigError, SimulationError
 from ..materials import MaterialTable, effective_youngs, paper_materials, with_pulp
 from ..neighbours import search_positions
 from ..pytree import pytree_dataclass, replace, static_field
-from ..geometry.walls import wall_contact_frame
+from ..forces import wall_frames
 from .geometry import MAX_SPEED_RPM, Design, Dimensions, device_walls, in_chute, make_design, with_design
 
 SEED_KIND, FLESH_KIND = 0, 1
@@ -412,7 +412,7 @@ def blade_abrasion_power(dp: DeviceParams, walls: tuple, p, time, screen: Screen
     power while it touches the screen and a blade at once (``damage.PINCH_ABRASION``).
 
     Per steel scraper wall (``dp.scraper_walls`` that are steel; ``geometry.device_walls``) the
-    contact frame at ``time`` (``walls.wall_contact_frame``: distance d, normal n, the blade's
+    contact frame at ``time`` (``forces.wall_frames``: distance d, normal n, the blade's
     velocity v_w at the closest point), the overlap delta = r - d, its elastic Hertz force against
     steel, and v_t the tangential part of the contact point's slip v + w x ((r - delta)(-n)) - v_w,
     as ``forces.wall_forces`` takes it. Walls added in wall order. Guarded norms: finite gradients
@@ -429,11 +429,11 @@ def blade_abrasion_power(dp: DeviceParams, walls: tuple, p, time, screen: Screen
     est = dp.steel_estar[p.material]
     blade_power = jnp.zeros_like(screen_power)
     blade_force = jnp.zeros_like(screen_power)
+    if frames is None:  # the scrapers' own frames, indexed as the walls
+        own = wall_frames(tuple(walls[k] for k in blades), p.pos, time)
+        frames = tuple({k: f[m] for m, k in enumerate(blades)} for f in own)
     for k in blades:
-        if frames is None:
-            d, n, vw = jax.vmap(lambda x, w=walls[k]: wall_contact_frame(w, x, time))(p.pos)
-        else:
-            d, n, vw = frames[0][k], frames[1][k], frames[2][k]
+        d, n, vw = frames[0][k], frames[1][k], frames[2][k]
         overlap = jnp.where(p.active, p.radius - d, 0.0)
         force = hertz_force(est, p.radius, overlap)
         arm = (p.radius - jnp.maximum(overlap, 0.0))[:, None]
@@ -468,15 +468,11 @@ def fragment_labels_cached(system: System, state: State, p, ds: DeviceState):
     return labels, broken
 
 
-def groups(system: System, state: State, p, labels=None):
+def groups(system: System, p, labels):
     """(N,) int32 the piece each sphere leaves with: a seed's clump (N + clump index) or its flesh
-    fragment's label (< N, ``bonds.fragment_labels``, or ``labels`` when given; a sphere alone
-    labels itself); ids < 2N + 1."""
+    fragment's label (< N, ``labels`` from ``fragment_labels_cached``; a sphere alone labels
+    itself); ids < 2N + 1."""
     n = p.capacity
-    if labels is None:
-        bp = mixture_mod.bonds_params(system)
-        labels = (jnp.arange(n, dtype=jnp.int32) if bp is None else
-                  bonds_mod.fragment_labels(bp, mixture_mod.bonds_state(system, state), p.active, n, FRAGMENT_ITERATIONS))
     cp = mixture_mod.clumps_params(system)
     if cp is None or cp.count == 0:
         return labels
@@ -583,7 +579,7 @@ def _after(dp: DeviceParams, ds: DeviceState, p, ctx):
                             blade_power=blade_power, pinch_power=pinch_power)
     labels, broken = fragment_labels_cached(system, state, p, ds)
     labels_active = p.active
-    group = groups(system, state, p, labels)
+    group = groups(system, p, labels)
     juice = sieve_stage(dp, p, group) & ~lost
     out = outlet_stage(dp, p, x_fed, group, juice | lost)
     leave = juice | out
