@@ -294,14 +294,21 @@ def rollout(system: System, state: State, n_steps: int, segment: int = 100, chec
     """Pure rollout of ``n_steps`` (a multiple of ``segment``); returns ``(state, observations)``.
 
     ``observe(state) -> pytree`` is recorded once per segment (shape (n_segments, ...)).
-    ``checkpoint=True`` rematerialises each segment in the backward pass (memory
-    O(n_steps/segment + segment) states instead of O(n_steps)).
+    ``checkpoint=True`` rematerialises each segment, and each step inside it, in the backward
+    pass: the tape holds the n_steps / segment segment-start states, one segment's step states and
+    one step's residuals, instead of every step's residuals; the price is the forward run three
+    times (once, again per segment, again per step) before the transposed step. Without the
+    per-step level a segment's residuals (hundreds of arrays per step) were stacked step by step:
+    on the drum of ``experiments.bench_gradient`` (N = 1 000, float64, 100 steps in segments of
+    50) the gradient took 1.9 s and 1 556 MB of XLA temporaries, with it 0.41 s and 91 MB.
+    Without a tape (forward run, ``jvp``) checkpointing changes nothing.
     """
     if n_steps % segment:
         raise ConfigError(f"n_steps: {n_steps} must be a multiple of segment={segment}")
+    inner = jax.checkpoint(step_fn) if checkpoint else step_fn
 
     def one_segment(s, _):
-        s, _ = lax.scan(lambda c, _: (step_fn(system, c), None), s, None, length=segment)
+        s, _ = lax.scan(lambda c, _: (inner(system, c), None), s, None, length=segment)
         return s, (observe(s) if observe is not None else None)
 
     seg = jax.checkpoint(one_segment) if checkpoint else one_segment

@@ -228,45 +228,132 @@ def wall_frames(walls: tuple, pos, time):
     return (jnp.stack([f[0] for f in frames]), jnp.stack([f[1] for f in frames]), jnp.stack([f[2] for f in frames]))
 
 
-def wall_forces(law, walls: tuple, p: Particles, materials, hist: ContactHistory, time, dt, frames=None):
+_WALL_SMALL = 1024  # (wall, sphere) lanes: fewer always take the full evaluation
+
+
+def wall_candidates(law, p: Particles, hist: ContactHistory, d):
+    """(W, N) bool: the (wall, sphere) lanes where ``law`` can act: active spheres within reach
+    of the wall (overlap r - d >= -margin, ``law_margin``, with the pair stage's round-off
+    allowance) or touching it at the last step (JKR keeps a contact past delta = 0). The law gives
+    zero force and zero history on every other lane, so leaving them out changes nothing."""
+    reach = p.radius[None] * (1.0 + 1e-5) + law_margin(law)
+    return p.active[None] & ((d <= reach) | (jnp.swapaxes(hist.touching, 0, 1) > 0))
+
+
+def lane_frames(walls: tuple, pos, time, k, i):
+    """The contact frames ``(d, n, v_w)`` (C,), (C, 3), (C, 3) of wall ``k[c]`` at sphere
+    ``i[c]`` (``geometry.walls.wall_contact_frame``). Every wall is evaluated on every lane and
+    the lane's own is kept: W C frames instead of the W N of ``wall_frames``."""
+    x = pos[i]
+    frames = [jax.vmap(lambda y, w=wall: wall_contact_frame(w, y, time))(x) for wall in walls]
+    if len(frames) == 1:
+        return frames[0]
+    lane = jnp.arange(k.shape[0])
+    return tuple(jnp.stack([f[c] for f in frames])[k, lane] for c in range(3))
+
+
+#: buffer sizes of the wall stage, in lanes per sphere (``wall_forces``)
+WALL_LEVELS = (0.125, 0.25, 0.5, 1.0)
+
+
+def wall_forces(law, walls: tuple, p: Particles, materials, hist: ContactHistory, time, dt, frames=None,
+                levels: tuple = WALL_LEVELS):
     """Forces (N, 3), torques (N, 3) from all walls; new history (N, W); total force on each wall (W, 3).
 
-    Each wall's contact frame (distance, normal, surface velocity) comes from its own shape
-    (``wall_frames`` at ``p.pos`` and ``time``; ``frames``: those frames, computed once by a caller
-    that needs them again, as a device's scraper wear does); the contact law then runs once over
-    the stacked (W, N) inputs, so it is compiled once however many walls there are (one copy per
-    wall cost ~1.3 s of XLA:CPU compile each). Per-wall forces are summed in wall order, as a loop
-    over the walls would."""
+    The contact law runs once over the (wall, sphere) lanes that can touch (``wall_candidates``,
+    from every wall's signed distance to every sphere), stacked over the walls, so it is compiled
+    once however many walls there are (one copy per wall cost ~1.3 s of XLA:CPU compile each).
+    The lanes are compacted into a buffer of ``levels`` (static) x N lanes, the smallest that
+    holds this step's candidates (``lax.switch``, as ``pair_forces`` does; under ``vmap`` every
+    member takes the largest level any member needs); more candidates than the largest level, or
+    at most ``_WALL_SMALL`` lanes in all, take the evaluation over all W N lanes. Each lane's
+    contact frame (distance, normal, surface velocity) comes from the wall's own shape at
+    ``p.pos`` and ``time``, on the buffer's lanes only (``lane_frames``); ``frames``: every
+    wall's frames at every sphere (``wall_frames``), computed once by a caller that needs them
+    again, as a device's scraper wear does, and gathered instead.
+
+    Every branch gives the same result to round-off (the buffer's frames are the same formulas in
+    another XLA fusion; 1e-12 relative in float64, tested) and the same contacts: each sphere
+    meets each wall once, so the per-wall forces are scattered into (W, N) without sums and added
+    in wall order, as a loop over the walls would. Under ``jvp`` and ``grad`` the frames' and the law's tangents are
+    carried on the buffer's lanes only (a drum of 1 000 spheres has ~300 of its 3 000 lanes within
+    reach): the distances that choose the lanes carry none."""
     if not walls:
         z = jnp.zeros_like(p.pos)
         return z, z, hist, jnp.zeros((0, 3), p.pos.dtype)
     E, nu = materials.youngs, materials.poisson
-    d, n, vw = wall_frames(walls, p.pos, time) if frames is None else frames  # (W, N), (W, N, 3), (W, N, 3)
+    if frames is None:
+        dist = jnp.stack([jax.vmap(lambda x, w=wall: w.distance(x, time))(jax.lax.stop_gradient(p.pos))
+                          for wall in walls])
+    else:
+        dist = frames[0]
+    nw, ns = dist.shape
+    cand = wall_candidates(law, p, hist, jax.lax.stop_gradient(dist))              # (W, N)
     w_wall = jnp.stack([wall.motion.omega * wall.motion.axis for wall in walls])   # (W, 3)
-    mw = jnp.asarray([wall.material for wall in walls], jnp.int32)[:, None]        # (W, 1)
-    mi = p.material[None, :]                                              # (1, N)
-    overlap = p.radius[None] - d
-    arm = p.radius[None] - overlap
-    vc = p.vel[None] + jnp.cross(p.angvel[None], -arm[..., None] * n) - vw
-    shape = overlap.shape
-    full = lambda a: jnp.broadcast_to(a, shape)
-    ci = ContactInput(
-        normal=n, overlap=overlap, velocity=vc, omega_rel=p.angvel[None] - w_wall[:, None, :], arm_i=arm,
-        arm_j=jnp.zeros(shape, overlap.dtype), radius_i=full(p.radius[None]),
-        radius_j=jnp.full(shape, jnp.inf, overlap.dtype), r_eff=full(p.radius[None]), m_eff=full(p.mass[None]),
-        e_eff=effective_youngs(E[mi], nu[mi], E[mw], nu[mw]), g_eff=effective_shear(E[mi], nu[mi], E[mw], nu[mw]),
-        restitution=materials.restitution[mi, mw], friction=materials.friction[mi, mw],
-        rolling_friction=materials.rolling_friction[mi, mw], surface_energy=materials.surface_energy[mi, mw],
-        dt=jnp.full(shape, dt, overlap.dtype))
-    h = jax.tree_util.tree_map(lambda a: jnp.swapaxes(a, 0, 1), hist)   # (W, N, ...)
-    out = jax.vmap(jax.vmap(law))(ci, h)
-    act = p.active[None, :, None]
-    f = jnp.where(act, out.force, 0.0)                                    # (W, N, 3)
-    t = jnp.where(act, out.torque[:, :, 0, :], 0.0)
-    new_hist = jax.tree_util.tree_map(
-        lambda a: jnp.swapaxes(jnp.where(p.active.reshape((1, -1) + (1,) * (a.ndim - 2)), a, 0.0), 0, 1),
-        out.history)
-    force, torque = 0, 0
-    for k in range(len(walls)):  # the sum in wall order (bit-identical to summing per-wall results)
-        force, torque = force + f[k], torque + t[k]
-    return force, torque, new_hist, -jnp.sum(f, axis=1)
+    mw = jnp.asarray([wall.material for wall in walls], jnp.int32)                 # (W,)
+    flat = lambda a: a.reshape((nw * ns,) + a.shape[2:])
+    h_lanes = jax.tree_util.tree_map(lambda a: flat(jnp.swapaxes(a, 0, 1)), hist)
+
+    def law_on(lanes, lane_frame):
+        """The law on the lanes ``lanes`` (C,) (flat wall-major indices k N + i) with their
+        frames ``lane_frame`` ((C,), (C, 3), (C, 3)): ContactOutput (C, ...)."""
+        k, i = lanes // ns, lanes % ns
+        d, nl, vw = lane_frame
+        mi, mk = p.material[i], mw[k]
+        overlap = p.radius[i] - d
+        arm = p.radius[i] - overlap
+        vc = p.vel[i] + jnp.cross(p.angvel[i], -arm[:, None] * nl) - vw
+        ci = ContactInput(
+            normal=nl, overlap=overlap, velocity=vc, omega_rel=p.angvel[i] - w_wall[k], arm_i=arm,
+            arm_j=jnp.zeros_like(overlap), radius_i=p.radius[i], radius_j=jnp.full_like(overlap, jnp.inf),
+            r_eff=p.radius[i], m_eff=p.mass[i],
+            e_eff=effective_youngs(E[mi], nu[mi], E[mk], nu[mk]), g_eff=effective_shear(E[mi], nu[mi], E[mk], nu[mk]),
+            restitution=materials.restitution[mi, mk], friction=materials.friction[mi, mk],
+            rolling_friction=materials.rolling_friction[mi, mk], surface_energy=materials.surface_energy[mi, mk],
+            dt=jnp.full_like(overlap, dt))
+        return jax.vmap(law)(ci, jax.tree_util.tree_map(lambda a: a[lanes], h_lanes))
+
+    def assemble(f, t, history):
+        """(W N, ...) lane results, zero off the candidates -> the stage's outputs."""
+        f, t = f.reshape(nw, ns, 3), t.reshape(nw, ns, 3)
+        new_hist = jax.tree_util.tree_map(lambda a: jnp.swapaxes(a.reshape((nw, ns) + a.shape[1:]), 0, 1), history)
+        force, torque = 0, 0
+        for w in range(nw):  # the sum in wall order (bit-identical to summing per-wall results)
+            force, torque = force + f[w], torque + t[w]
+        return force, torque, new_hist, -jnp.sum(f, axis=1)
+
+    def full(_):
+        every = wall_frames(walls, p.pos, time) if frames is None else frames
+        out = law_on(jnp.arange(nw * ns), tuple(flat(a) for a in every))
+        ok = cand.reshape(-1)
+        mask = lambda a: jnp.where(ok.reshape((-1,) + (1,) * (a.ndim - 1)), a, 0.0)
+        return assemble(mask(out.force), mask(out.torque[:, 0, :]), jax.tree_util.tree_map(mask, out.history))
+
+    def compact(cap):
+        def branch(_):
+            lanes = compact_slots(blocked, cap)
+            ok = jnp.arange(cap) < count
+            if frames is None:
+                lane_frame = lane_frames(walls, p.pos, time, lanes // ns, lanes % ns)
+            else:
+                lane_frame = tuple(flat(a)[lanes] for a in frames)
+            out = law_on(lanes, lane_frame)
+            # unique, sorted destinations (the unused lanes each to their own slot past the end, dropped):
+            # a scatter JAX knows to be unique differentiates as one scatter, not its id-scatter rule
+            dest = jnp.where(ok, lanes, nw * ns + jnp.arange(cap))
+            put = lambda a: jnp.zeros((nw * ns,) + a.shape[1:], a.dtype).at[dest].set(
+                a, mode="drop", unique_indices=True, indices_are_sorted=True)
+            return assemble(put(out.force), put(out.torque[:, 0, :]), jax.tree_util.tree_map(put, out.history))
+        return branch
+
+    count = jnp.sum(cand, dtype=jnp.int32)
+    # rows of 64 lanes: compact_slots ranks within a row by a (K, K) matmul, so rows stay short
+    blocked = jnp.pad(cand.reshape(-1), (0, -(nw * ns) % _BLOCK)).reshape(-1, _BLOCK)
+    caps = [] if nw * ns <= _WALL_SMALL else sorted({max(1, int(f * ns)) for f in levels if int(f * ns) < nw * ns})
+    if not caps:
+        return full(None)
+    # in a vmapped batch every member takes the largest buffer any member needs (jaxdem.members)
+    which = max_member(jnp.sum(count > jnp.asarray(caps, count.dtype)))
+    # rematerialised: a reverse-mode tape then keeps the stage's inputs, not the union of every
+    # branch's residuals that a differentiated switch stacks per step (no cost without a tape)
+    return jax.checkpoint(lambda w: jax.lax.switch(w, [compact(c) for c in caps] + [full], None))(which)

@@ -262,3 +262,70 @@ def test_stacked_wall_stage_is_the_wall_by_wall_evaluation():
         a, b = np.asarray(a), np.asarray(b)
         assert a.shape == b.shape
         np.testing.assert_allclose(b, a, rtol=0, atol=1e-12 * max(np.abs(a).max(), 1e-300))
+
+
+def test_wall_lane_buffers_agree_bit_for_bit_with_the_full_evaluation():
+    """The wall stage evaluates the frames and the law on a compacted buffer of the lanes within
+    reach; a buffer with room to spare, one exactly full, one too small (all lanes instead) and
+    the evaluation over all W N lanes give the same forces, torques, history and wall loads, and
+    the same tangents (jvp in the spheres' velocities and the screen's speed), to 1e-12 of each
+    output's largest value (round-off: the buffer's frames are the same formulas in another
+    fusion), and the same contacts exactly, on 3 000 spheres near the screen, shaft and blades
+    (float64)."""
+    from jaxdem.contact import ContactHistory, hertz_mindlin
+    from jaxdem.forces import wall_candidates, wall_forces
+    design, ws = walls()
+    wl = tuple(ws.values())
+    rng = np.random.default_rng(6)
+    n = 3000
+    r = rng.uniform(1.5e-3, 2.5e-3, n)
+    rho = rng.uniform(DIMS.shaft_radius, DIMS.screen_radius, n)
+    rho = np.where(rng.random(n) < 0.3, DIMS.screen_radius - r + rng.uniform(-0.3e-3, 0.3e-3, n), rho)
+    th = rng.uniform(0, 2 * np.pi, n)
+    pos = np.stack([rng.uniform(0, 0.03, n), rho * np.cos(th), rho * np.sin(th)], 1)
+    p = jaxdem.make_particles(pos, r, ["seed"] * n, MATS, vel=0.3 * rng.standard_normal((n, 3)),
+                              angvel=30.0 * rng.standard_normal((n, 3)), dtype=F64)
+    p = jaxdem.pytree.replace(p, active=p.active.at[::9].set(False))
+    hist = ContactHistory.zeros((n, len(wl)), F64)
+    touching = rng.random((n, len(wl))) < 0.02
+    hist = hist._replace(touching=jnp.asarray(touching, F64),
+                         shear=jnp.asarray(np.where(touching[..., None], 1e-5 * rng.standard_normal((n, len(wl), 3)), 0.0)))
+    law, t, dt = hertz_mindlin(smoothing=0.0), jnp.asarray(0.013, F64), 2.6e-5
+    frames = jaxdem.forces.wall_frames(wl, p.pos, t)
+    count = int(jnp.sum(wall_candidates(law, p, hist, frames[0])))
+    assert n // 4 < count < n  # fewer candidates than lanes, but many
+    screen = [k for k, w in enumerate(wl) if w is ws["screen"]][0]
+
+    def run(levels, dv, domega):
+        def stage(vel, omega):
+            ww = tuple(jaxdem.pytree.replace(w, motion=jaxdem.pytree.replace(w.motion, omega=omega))
+                       if k == screen else w for k, w in enumerate(wl))
+            return wall_forces(law, ww, jaxdem.pytree.replace(p, vel=vel), MATS, hist, t, dt, levels=levels)
+        return jax.jit(lambda v, o: jax.jvp(stage, (v, o), (dv, domega)))(p.vel, wl[screen].motion.omega)
+
+    dv, dom = jnp.asarray(rng.standard_normal((n, 3))), jnp.asarray(1.0, F64)
+    ref = run((), dv, dom)                                     # no level below W N: all lanes
+    for levels in [(2.0,), (count / n,), (0.5 * count / n,)]:  # roomy, exactly full, too small
+        got = run(levels, dv, dom)
+        for a, b in zip(jax.tree_util.tree_leaves(ref), jax.tree_util.tree_leaves(got)):
+            a, b = np.asarray(a), np.asarray(b)
+            np.testing.assert_allclose(b, a, rtol=0, atol=1e-12 * max(np.abs(a).max(), 1e-300))
+        np.testing.assert_array_equal(np.asarray(got[0][2].touching), np.asarray(ref[0][2].touching))
+    assert float(np.abs(np.asarray(ref[1][3])).max()) > 0  # the tangents are not all zero
+
+    # reverse mode: the buffer transposes to the same cotangents as every lane
+    c = jnp.asarray(rng.standard_normal((n, 3)))
+
+    def loss(levels):
+        def f(vel, omega):
+            ww = tuple(jaxdem.pytree.replace(w, motion=jaxdem.pytree.replace(w.motion, omega=omega))
+                       if k == screen else w for k, w in enumerate(wl))
+            out = wall_forces(law, ww, jaxdem.pytree.replace(p, vel=vel), MATS, hist, t, dt, levels=levels)
+            return jnp.sum(c * out[0]) + jnp.sum(out[3])
+        return jax.jit(jax.grad(f, argnums=(0, 1)))(p.vel, wl[screen].motion.omega)
+
+    want = loss(())
+    for a, b in zip(want, loss((2.0,))):
+        a, b = np.asarray(a), np.asarray(b)
+        np.testing.assert_allclose(b, a, rtol=0, atol=1e-12 * max(np.abs(a).max(), 1e-300))
+    assert float(np.abs(np.asarray(want[1]))) > 0
