@@ -229,17 +229,15 @@ def _wall_forces_all_lanes(law, walls_, p, materials, hist, time, dt):
     return force, torque, jax.tree_util.tree_map(lambda *a: jnp.stack(a, 1), *hists), jnp.stack(on_wall)
 
 
-def test_stacked_wall_stage_is_the_wall_by_wall_evaluation():
-    """The wall stage stacks every wall's frames and runs the law once over (W, N) lanes: forces,
-    torques, history and the load on each wall equal a wall-by-wall evaluation written here to
-    1e-12 relative (float64), on 7 000 spheres of which a third sit within reach of the screen,
-    shaft or blades, some carrying a tangential spring from the last step, a seventh inactive."""
-    from jaxdem.contact import ContactHistory, hertz_mindlin
-    from jaxdem.forces import wall_forces
+def _spheres_at_walls(seed: int, n: int, inactive_every: int, touching_share: float):
+    """(walls by name, particles, wall history, rng): n seeds between shaft and screen, a third each
+    within 0.3 mm of reach of the screen and of the shaft, moving and spinning, every
+    ``inactive_every``-th inactive, ``touching_share`` of the lanes carrying a tangential spring
+    from the last step (float64)."""
+    from jaxdem.contact import ContactHistory
     design, ws = walls()
     wl = tuple(ws.values())
-    rng = np.random.default_rng(5)
-    n = 7000
+    rng = np.random.default_rng(seed)
     r = rng.uniform(1.5e-3, 2.5e-3, n)
     rho = rng.uniform(DIMS.shaft_radius, DIMS.screen_radius, n)
     near = rng.integers(0, 3, n)
@@ -249,11 +247,23 @@ def test_stacked_wall_stage_is_the_wall_by_wall_evaluation():
     pos = np.stack([rng.uniform(0, 0.03, n), rho * np.cos(th), rho * np.sin(th)], 1)
     p = jaxdem.make_particles(pos, r, ["seed"] * n, MATS, vel=0.3 * rng.standard_normal((n, 3)),
                               angvel=30.0 * rng.standard_normal((n, 3)), dtype=F64)
-    p = jaxdem.pytree.replace(p, active=p.active.at[::7].set(False))
+    p = jaxdem.pytree.replace(p, active=p.active.at[::inactive_every].set(False))
     hist = ContactHistory.zeros((n, len(wl)), F64)
-    touching = rng.random((n, len(wl))) < 0.05
+    touching = rng.random((n, len(wl))) < touching_share
     hist = hist._replace(touching=jnp.asarray(touching, F64),
                          shear=jnp.asarray(np.where(touching[..., None], 1e-5 * rng.standard_normal((n, len(wl), 3)), 0.0)))
+    return ws, p, hist, rng
+
+
+def test_stacked_wall_stage_is_the_wall_by_wall_evaluation():
+    """The wall stage stacks every wall's frames and runs the law once over (W, N) lanes: forces,
+    torques, history and the load on each wall equal a wall-by-wall evaluation written here to
+    1e-12 relative (float64), on 7 000 spheres of which a third sit within reach of the screen,
+    shaft or blades, some carrying a tangential spring from the last step, a seventh inactive."""
+    from jaxdem.contact import hertz_mindlin
+    from jaxdem.forces import wall_forces
+    ws, p, hist, rng = _spheres_at_walls(seed=5, n=7000, inactive_every=7, touching_share=0.05)
+    wl, n = tuple(ws.values()), p.capacity
     law, t, dt = hertz_mindlin(smoothing=0.0), jnp.asarray(0.013, F64), 2.6e-5
     want = _wall_forces_all_lanes(law, wl, p, MATS, hist, t, dt)
     got = jax.jit(lambda p, h: wall_forces(law, wl, p, MATS, h, t, dt))(p, hist)
@@ -264,32 +274,18 @@ def test_stacked_wall_stage_is_the_wall_by_wall_evaluation():
         np.testing.assert_allclose(b, a, rtol=0, atol=1e-12 * max(np.abs(a).max(), 1e-300))
 
 
-def test_wall_lane_buffers_agree_bit_for_bit_with_the_full_evaluation():
+def test_wall_lane_buffers_agree_with_the_full_evaluation():
     """The wall stage evaluates the frames and the law on a compacted buffer of the lanes within
     reach; a buffer with room to spare, one exactly full, one too small (all lanes instead) and
     the evaluation over all W N lanes give the same forces, torques, history and wall loads, and
     the same tangents (jvp in the spheres' velocities and the screen's speed), to 1e-12 of each
     output's largest value (round-off: the buffer's frames are the same formulas in another
-    fusion), and the same contacts exactly, on 3 000 spheres near the screen, shaft and blades
-    (float64)."""
-    from jaxdem.contact import ContactHistory, hertz_mindlin
+    fusion), and the same contacts exactly, and the same cotangents (grad), on 3 000 spheres near
+    the screen and shaft (float64)."""
+    from jaxdem.contact import hertz_mindlin
     from jaxdem.forces import wall_candidates, wall_forces
-    design, ws = walls()
-    wl = tuple(ws.values())
-    rng = np.random.default_rng(6)
-    n = 3000
-    r = rng.uniform(1.5e-3, 2.5e-3, n)
-    rho = rng.uniform(DIMS.shaft_radius, DIMS.screen_radius, n)
-    rho = np.where(rng.random(n) < 0.3, DIMS.screen_radius - r + rng.uniform(-0.3e-3, 0.3e-3, n), rho)
-    th = rng.uniform(0, 2 * np.pi, n)
-    pos = np.stack([rng.uniform(0, 0.03, n), rho * np.cos(th), rho * np.sin(th)], 1)
-    p = jaxdem.make_particles(pos, r, ["seed"] * n, MATS, vel=0.3 * rng.standard_normal((n, 3)),
-                              angvel=30.0 * rng.standard_normal((n, 3)), dtype=F64)
-    p = jaxdem.pytree.replace(p, active=p.active.at[::9].set(False))
-    hist = ContactHistory.zeros((n, len(wl)), F64)
-    touching = rng.random((n, len(wl))) < 0.02
-    hist = hist._replace(touching=jnp.asarray(touching, F64),
-                         shear=jnp.asarray(np.where(touching[..., None], 1e-5 * rng.standard_normal((n, len(wl), 3)), 0.0)))
+    ws, p, hist, rng = _spheres_at_walls(seed=6, n=3000, inactive_every=9, touching_share=0.02)
+    wl, n = tuple(ws.values()), p.capacity
     law, t, dt = hertz_mindlin(smoothing=0.0), jnp.asarray(0.013, F64), 2.6e-5
     frames = jaxdem.forces.wall_frames(wl, p.pos, t)
     count = int(jnp.sum(wall_candidates(law, p, hist, frames[0])))
