@@ -228,7 +228,8 @@ def wall_frames(walls: tuple, pos, time):
     return (jnp.stack([f[0] for f in frames]), jnp.stack([f[1] for f in frames]), jnp.stack([f[2] for f in frames]))
 
 
-_WALL_SMALL = 1024  # (wall, sphere) lanes: fewer always take the full evaluation
+_WALL_SMALL = 2048  # (wall, sphere) lanes: fewer always take the full evaluation (compaction would
+# not pay for its compile time: each buffer level compiles the law and the frames again)
 
 
 def wall_candidates(law, p: Particles, hist: ContactHistory, d):
