@@ -276,9 +276,9 @@ def wall_forces(law, walls: tuple, p: Particles, materials, hist: ContactHistory
     Every branch gives the same result to round-off (the buffer's frames are the same formulas in
     another XLA fusion; 1e-12 relative in float64, tested) and the same contacts: each sphere
     meets each wall once, so the per-wall forces are scattered into (W, N) without sums and added
-    in wall order, as a loop over the walls would. Under ``jvp`` and ``grad`` the frames' and the law's tangents are
-    carried on the buffer's lanes only (a drum of 1 000 spheres has ~300 of its 3 000 lanes within
-    reach): the distances that choose the lanes carry none."""
+    in wall order, as a loop over the walls would. Under ``jvp`` and ``grad`` the frames' and the
+    law's tangents are carried on the buffer's lanes only (a drum of 1 000 spheres has ~300 of its
+    3 000 lanes within reach): the distances that choose the lanes carry none."""
     if not walls:
         z = jnp.zeros_like(p.pos)
         return z, z, hist, jnp.zeros((0, 3), p.pos.dtype)
@@ -347,12 +347,12 @@ def wall_forces(law, walls: tuple, p: Particles, materials, hist: ContactHistory
             return assemble(put(out.force), put(out.torque[:, 0, :]), jax.tree_util.tree_map(put, out.history))
         return branch
 
-    count = jnp.sum(cand, dtype=jnp.int32)
-    # rows of 64 lanes: compact_slots ranks within a row by a (K, K) matmul, so rows stay short
-    blocked = jnp.pad(cand.reshape(-1), (0, -(nw * ns) % _BLOCK)).reshape(-1, _BLOCK)
     caps = [] if nw * ns <= _WALL_SMALL else sorted({max(1, int(f * ns)) for f in levels if int(f * ns) < nw * ns})
     if not caps:
         return full(None)
+    count = jnp.sum(cand, dtype=jnp.int32)
+    # rows of 64 lanes: compact_slots ranks within a row by a (K, K) matmul, so rows stay short
+    blocked = jnp.pad(cand.reshape(-1), (0, -(nw * ns) % _BLOCK)).reshape(-1, _BLOCK)
     # in a vmapped batch every member takes the largest buffer any member needs (jaxdem.members)
     which = max_member(jnp.sum(count > jnp.asarray(caps, count.dtype)))
     # rematerialised: a reverse-mode tape then keeps the stage's inputs, not the union of every
