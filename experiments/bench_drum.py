@@ -8,12 +8,19 @@ nu 0.35, e 0.2, mu 0.249, mu_r 0.25); Hertz-Mindlin with tangential history and 
 
 Protocol: fill (an fcc lattice in the lower part of the drum, no overlaps), settle 12 500 steps
 with the drum at rest, turn the drum at 110 r/min about +x for 10 000 steps, then time 4 000
-steps. The figure is particle-steps per second of the timed part (compilation excluded and
-reported separately). The turning and timed parts run the driver with
-``shrink_below=engine.SHRINK_BELOW``: the list the settling bed grew is narrowed once the flow
+steps (jaxdem: after 3 more untimed driver segments, in which the driver narrows the list the
+settling grew and compiles the narrowed step). The figure is particle-steps per second of the
+timed part (compilation excluded and reported separately; ``reallocations`` lists any inside
+it). The turning and timed parts run the driver with ``shrink_below=engine.SHRINK_BELOW``: the list the settling bed grew is narrowed once the flow
 has loosened it (``engine.shrink_neighbours``; LIGGGHTS' paged lists have no width to narrow).
 
-    python -m experiments.bench_drum --n 5000 [--peer [--ranks 1,2]] [--json] [--quick] [--out FILE]
+    python -m experiments.bench_drum --n 5000 [--peer [--ranks 1,2]] [--row-split 2] [--json] [--quick] [--out FILE]
+
+``--row-split D``: the timed part is run a second time from the same turned state with the list
+split by rows over D host devices (``jaxdem.parallel.RowSplitStep``; the process starts with
+``--xla_force_host_platform_device_count=D``), recorded as ``jaxdem_row_split`` beside the
+one-device figure, each with its ratio to LIGGGHTS; then one more timed part of each, alternating
+(``rounds_particle_steps_per_s``, ``over_one_device_by_round``), as the machine's speed drifts.
 
 Sanity figures of the timed part: particle-particle contacts per particle (each contact
 counted for both partners, as LIGGGHTS' ``compute contact/atom`` summed / N), the bed's centre
@@ -37,7 +44,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxdem
-from jaxdem.engine import SHRINK_BELOW, _segment
+from jaxdem import parallel
+from jaxdem.engine import SHRINK_BELOW, Hooks, _segment
 from jaxdem.geometry import CylinderInside, Plane, RigidMotion, Wall
 from jaxdem.pytree import replace
 
@@ -49,6 +57,7 @@ R_MEAN = 2e-3
 SEED = dict(youngs=4.66e6, poisson=0.35, density=1028.4)
 SEED_PAIR = dict(restitution=0.2, friction=0.249, rolling_friction=0.25, surface_energy=0.0)
 PROTOCOL = dict(settle=12500, spin=10000, timed=4000)
+WARM_SEGMENTS = 3  # untimed driver segments between the spin and the timed part (``run_jaxdem``)
 QUICK = dict(settle=600, spin=400, timed=400)
 
 
@@ -137,8 +146,23 @@ def memory_figures() -> dict:
     return out
 
 
+def timed_part(system, state, timed: int, segment: int, hooks: Hooks = Hooks()) -> dict:
+    """``timed`` steps of the driver from ``state`` (compiled beforehand): the figures of the timed part."""
+    samples, events = [], []
+    t_timed = time.perf_counter()
+    state, _ = jaxdem.run(system, state, timed, segment=segment, shrink_below=SHRINK_BELOW, hooks=hooks,
+                          callback=lambda s, _: samples.append(int(s.n_contacts)), on_reallocate=events.append)
+    jax.block_until_ready(state)
+    t_timed = time.perf_counter() - t_timed
+    n_act = int(np.asarray(state.particles.active).sum())
+    return {"N": n_act, "steps": timed, "loop_time_s": t_timed, "particle_steps_per_s": n_act * timed / t_timed,
+            "contacts_per_particle": 2.0 * float(np.mean(samples)) / n_act,
+            "neighbour_width": int(state.nbrs.idx.shape[1]), "final": bed_figures(state),
+            "reallocations": events}  # each a recompilation inside the timed part
+
+
 def run_jaxdem(n: int, settle: int, spin_steps: int, timed: int, segment: int = 200, dtype=jnp.float32,
-               seed: int = 0, skin: float | None = None, progress: bool = False) -> dict:
+               seed: int = 0, skin: float | None = None, progress: bool = False, row_split: int = 0) -> dict:
     t_build = time.perf_counter()
     system, state = make_case(n, dtype, seed, skin)
     t_build = time.perf_counter() - t_build
@@ -168,21 +192,39 @@ def run_jaxdem(n: int, settle: int, spin_steps: int, timed: int, segment: int = 
     t_spin = time.perf_counter() - t_spin
     log(f"spun in {t_spin:.1f} s: {bed_figures(state)}")
 
-    samples = []
-    t_timed = time.perf_counter()
-    state, _ = jaxdem.run(system, state, timed, segment=segment, shrink_below=SHRINK_BELOW,
-                          callback=lambda s, _: samples.append(int(s.n_contacts)))
-    jax.block_until_ready(state)
-    t_timed = time.perf_counter() - t_timed
-    final = bed_figures(state)
-    n_act = int(np.asarray(state.particles.active).sum())
-    return {"code": "jaxdem", "N": n_act, "shrink_below": SHRINK_BELOW, "drum_length_m": drum_length(n), "dtype": jnp.dtype(dtype).name,
-            "dt": DT, "steps": timed, "settle_steps": settle, "spin_steps": spin_steps, "segment": segment,
-            "neighbour_width": int(state.nbrs.idx.shape[1]), "skin_m": system.neighbour.skin,
-            "build_s": t_build, "compile_s": compile_s, "settle_s": t_settle, "spin_s": t_spin,
-            "loop_time_s": t_timed, "particle_steps_per_s": n_act * timed / t_timed,
-            "contacts_per_particle": 2.0 * float(np.mean(samples)) / n_act,
-            "settled": settled, "final": final, **memory_figures()}
+    # untimed: the driver narrows a list the flow has outgrown only after two quiet segments of a
+    # run, so a narrowing (and the compilation of the narrowed step) would otherwise fall inside the
+    # timed part (it did at N = 20 000); the timed part starts from the list this leaves
+    turned, _ = jaxdem.run(system, state, WARM_SEGMENTS * segment, segment=segment, shrink_below=SHRINK_BELOW)
+    jax.block_until_ready(turned)
+    one = timed_part(system, turned, timed, segment)
+    res = {"code": "jaxdem", "shrink_below": SHRINK_BELOW, "drum_length_m": drum_length(n), "dtype": jnp.dtype(dtype).name,
+           "dt": DT, "settle_steps": settle, "spin_steps": spin_steps, "segment": segment, "skin_m": system.neighbour.skin,
+           "build_s": t_build, "compile_s": compile_s, "settle_s": t_settle, "spin_s": t_spin,
+           "warm_steps": WARM_SEGMENTS * segment, **one,
+           "settled": settled}
+    if row_split:
+        split = parallel.RowSplitStep(parallel.row_mesh(jax.devices()[:row_split]))
+        split.check(system, turned)
+        hooks = Hooks(step_fn=split, place=split.place)
+        placed = split.place(turned)
+        t = time.perf_counter()
+        # one discarded driver segment compiles the very program the timed part runs (a call of
+        # _segment with other arguments, or inputs placed otherwise, is another program)
+        jax.block_until_ready(jaxdem.run(system, placed, segment, segment=segment, hooks=hooks,
+                                         shrink_below=SHRINK_BELOW)[0])
+        log(f"row split over {row_split} devices: compiled and ran a segment in {time.perf_counter() - t:.1f} s")
+        res["row_split"] = {"devices": row_split, "compile_and_segment_s": time.perf_counter() - t,
+                            **timed_part(system, placed, timed, segment, hooks)}
+        # a second round of each, alternating, from the same turned state: the machine's speed drifts
+        # within minutes, so the two modes compare round by round (the figures above are round 1)
+        again = timed_part(system, turned, timed, segment)["particle_steps_per_s"]
+        split_again = timed_part(system, placed, timed, segment, hooks)["particle_steps_per_s"]
+        res["rounds_particle_steps_per_s"] = [res["particle_steps_per_s"], again]
+        res["row_split"]["rounds_particle_steps_per_s"] = [res["row_split"]["particle_steps_per_s"], split_again]
+        res["row_split"]["over_one_device_by_round"] = [a / b for a, b in zip(res["row_split"]["rounds_particle_steps_per_s"],
+                                                                               res["rounds_particle_steps_per_s"])]
+    return {**res, **memory_figures()}
 
 
 def run_peer(n: int, settle: int, spin_steps: int, timed: int, ranks: int = 1) -> dict:
@@ -214,6 +256,9 @@ def main(argv=None) -> int:
     ap.add_argument("--segment", type=int, default=200)
     ap.add_argument("--float64", action="store_true")
     ap.add_argument("--skin", type=float, default=None, help="neighbour skin (m); default 0.5 r_max")
+    ap.add_argument("--row-split", type=int, default=0, metavar="D",
+                    help="also time the run split by list rows over D host devices (jaxdem.parallel)")
+    ap.add_argument("--note", default=None, help="a line recorded in the JSON (BENCHMARKS.md prints it under the table)")
     ap.add_argument("--json", action="store_true", help="print one JSON object only")
     ap.add_argument("--out", default=None, help="also write the JSON here")
     a = ap.parse_args(argv)
@@ -223,6 +268,15 @@ def main(argv=None) -> int:
         ranks_list = []
     if not ranks_list or min(ranks_list) < 1:
         raise SystemExit(f"--ranks: comma-separated MPI rank counts >= 1, got {a.ranks!r}")
+    if a.row_split < 0 or a.row_split == 1 or a.row_split > (os.cpu_count() or 1):
+        raise SystemExit(f"--row-split: 0 (off) or a device count from 2 to the {os.cpu_count()} cores, got {a.row_split}")
+    if a.row_split and len(jax.devices()) < a.row_split:
+        # XLA reads the host device count when its backend starts (already, on importing jaxdem):
+        # the same command again in a fresh process that starts with it
+        flags = jaxdem.xla_flags.merged(os.environ.get("XLA_FLAGS", ""),
+                                        (("--xla_force_host_platform_device_count", str(a.row_split)),))
+        os.execve(sys.executable, [sys.executable, "-m", "experiments.bench_drum"] + list(sys.argv[1:] if argv is None else argv),
+                  {**os.environ, "XLA_FLAGS": flags})
     if a.float64:
         jax.config.update("jax_enable_x64", True)
     prot = dict(QUICK if a.quick else PROTOCOL)
@@ -233,7 +287,8 @@ def main(argv=None) -> int:
            "backend": jax.default_backend(),
            "jax": jax.__version__, "xla_flags": os.environ.get("XLA_FLAGS", ""), "protocol": prot,
            "jaxdem": run_jaxdem(a.n, prot["settle"], prot["spin"], prot["timed"], a.segment,
-                                jnp.float64 if a.float64 else jnp.float32, skin=a.skin, progress=not a.json)}
+                                jnp.float64 if a.float64 else jnp.float32, skin=a.skin, progress=not a.json,
+                                row_split=a.row_split)}
     if a.peer:
         peers = {}
         for ranks in ranks_list:
@@ -249,8 +304,13 @@ def main(argv=None) -> int:
             res["ratio_jaxdem_over_liggghts"] = (res["jaxdem"]["particle_steps_per_s"]
                                                  / ok[best]["particle_steps_per_s"])
             res["ratio_over"] = f"LIGGGHTS on {best} rank(s), the better of {sorted(ok)}"
+            if "row_split" in res["jaxdem"]:
+                res["ratio_row_split_over_liggghts"] = (res["jaxdem"]["row_split"]["particle_steps_per_s"]
+                                                        / ok[best]["particle_steps_per_s"])
         else:
             res["liggghts"] = next(iter(peers.values()))
+    if a.note:
+        res["note"] = a.note
     text = json.dumps(res, indent=None if a.json else 2)
     print(text)
     if a.out:

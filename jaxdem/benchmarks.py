@@ -108,24 +108,35 @@ def drum_section(files: dict) -> str:
              "invocation, LIGGGHTS run in it on 1 and on 2 MPI ranks where the JSON has them.", "",
              "    python -m experiments.bench_drum --n 5000 --peer --ranks 1,2 --out experiments/results/bench/drum_5000.json",
              "",
+             "`--row-split 2` (the last two columns) times the same turned state again with the list split by rows "
+             "over 2 host devices (`jaxdem.parallel.RowSplitStep`).", "",
              "| file | N | protocol (settle/spin/timed) | jaxdem particle-steps/s | cores | LIGGGHTS 1 rank | LIGGGHTS 2 ranks "
-             "| jaxdem / better LIGGGHTS | contacts per particle (jaxdem / LIGGGHTS) | jaxdem compile (s) |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "| jaxdem / better LIGGGHTS | contacts per particle (jaxdem / LIGGGHTS) | jaxdem compile (s) "
+             "| row split particle-steps/s | row split / better LIGGGHTS |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, d in sorted(files.items(), key=lambda kv: (kv[1]["jaxdem"]["N"], kv[0])):
         j, pr = d["jaxdem"], d["protocol"]
         one, two = _peer(d, "1"), _peer(d, "2")
         best = max([x for x in (one, two) if x], default=None)
         ratio = _g(j["particle_steps_per_s"] / best, 2) if best else "no peer run"
+        split = (j.get("row_split") or {}).get("particle_steps_per_s")
+        split_cols = ((f"{_g(split)} ({j['row_split']['devices']} devices)", _g(split / best, 2) if best else "no peer run")
+                      if split else ("not run", "not run"))
         lig = d.get("liggghts") or {}
         cpp = f"{j['contacts_per_particle']:.2f} / " + (f"{lig['contacts_per_particle']:.2f}"
                                                         if lig.get("contacts_per_particle") is not None else "n/a")
         lines.append(f"| {name} | {j['N']} | {pr['settle']} / {pr['spin']} / {pr['timed']} | "
                      f"{_g(j['particle_steps_per_s'])} | {d.get('affinity', d.get('cpus', 'n/a'))} | "
                      f"{_g(one) if one else 'not run'} | {_g(two) if two else 'not run'} | {ratio} | {cpp} | "
-                     f"{j['compile_s']:.0f} |")
+                     f"{j['compile_s']:.0f} | {split_cols[0]} | {split_cols[1]} |")
     lines += ["", "The rows may come from different dates and engine versions; the time per particle-step against N "
               "(issue 13's O(N) goal) is judged on one engine version in the scaling section."]
     for name, d in sorted(files.items()):
+        by_round = (d["jaxdem"].get("row_split") or {}).get("over_one_device_by_round")
+        if by_round:
+            lines += ["", f"{name}: the row split over {d['jaxdem']['row_split']['devices']} devices against the one-device "
+                          "step, round by round (each a timed part from the same turned state, the modes alternating): "
+                          + ", ".join(f"{r:.2f}x" for r in by_round) + "."]
         if d.get("note"):
             lines += ["", f"{name}: {d['note']}."]
     return "\n".join(lines)

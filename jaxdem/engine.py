@@ -280,11 +280,15 @@ class Hooks(NamedTuple):
     step_fn:    (system, state) -> state, the step scanned (default the bare engine ``step``);
     observe:    (system, state) -> dict of arrays, recorded after every step (None: nothing);
     host_check: (state) -> None, the model's own invariants checked on the host after each
-                segment, raising ``SimulationError`` (a device's integer mass balance; None: none).
+                segment, raising ``SimulationError`` (a device's integer mass balance; None: none);
+    place:      (state) -> state, puts the state's arrays where ``step_fn`` runs, before every
+                segment (after a host reallocation the new list lies on the default device; a
+                run split over devices, ``jaxdem.parallel.RowSplitStep.place``; None: as they are).
     """
     step_fn: Callable = step
     observe: Callable | None = None
     host_check: Callable | None = None
+    place: Callable | None = None
 
 
 # ---------------------------------------------------------------- rollouts
@@ -424,7 +428,7 @@ def run(system: System, state: State, n_steps: int, segment: int = 200, hooks: H
     the run reaches is kept; a model that sizes its list for a state to come, as the device does
     for its loaded bed, keeps that size); ``SHRINK_BELOW`` for a run whose flow loosens (a bed
     settled, then turned)."""
-    step_fn, observe, host_check = hooks
+    step_fn, observe, host_check, place = hooks
     done = 0
     series: dict = {}
     narrowing = shrink_below > 0
@@ -435,6 +439,8 @@ def run(system: System, state: State, n_steps: int, segment: int = 200, hooks: H
         n = min(segment, n_steps - done)
         extra = 0
         for attempt in range(max_retries + 1):
+            if place is not None:
+                state = place(state)
             new, obs = _segment(system, state, n, step_fn, observe)
             if not (int(new.error) & errors.NEIGHBOUR_OVERFLOW):
                 break

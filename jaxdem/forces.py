@@ -44,13 +44,17 @@ def min_image(dx, period: float = 0.0):
     return dx.at[..., 0].set(x - period * jnp.round(x / period))
 
 
-def pair_valid_mask(p: Particles, idx, exclude):
-    """(N, K) bool: slot holds a real partner, both active, not the same rigid body, not excluded."""
+def pair_valid_mask(p: Particles, idx, exclude, rows=None):
+    """(R, K) bool: slot holds a real partner, both active, not the same rigid body, not excluded.
+
+    ``idx`` (R, K) holds the list rows of the particles ``rows`` (R,) (None: every particle, R = N;
+    a shard of a row-split list, ``jaxdem.parallel``); partner indices are global (sentinel N)."""
     n = p.capacity
     valid = idx < n
     j = jnp.where(valid, idx, 0)
-    valid = valid & p.active[:, None] & p.active[j]
-    valid = valid & ~((p.body[:, None] == p.body[j]) & (p.body[:, None] >= 0))
+    act, body = (p.active, p.body) if rows is None else (p.active[rows], p.body[rows])
+    valid = valid & act[:, None] & p.active[j]
+    valid = valid & ~((body[:, None] == p.body[j]) & (body[:, None] >= 0))
     if exclude.shape[1] > 0:
         valid = valid & ~jnp.any(exclude[:, None, :] == idx[:, :, None], axis=-1)
     return valid, j
@@ -118,19 +122,24 @@ def contact_inputs(p: Particles, materials, i, j, dt, tables=None, period: float
         surface_energy=materials.surface_energy[mi, mj], dt=jnp.full(overlap.shape, dt, overlap.dtype))
 
 
-def pair_candidates(p: Particles, idx, hist: ContactHistory, exclude, margin: float = 0.0, period: float = 0.0):
-    """(N, K) bool: owner slots (valid, ``neighbours.owns``) within reach or touching."""
+def pair_candidates(p: Particles, idx, hist: ContactHistory, exclude, margin: float = 0.0, period: float = 0.0,
+                    rows=None):
+    """(R, K) bool: owner slots (valid, ``neighbours.owns``) within reach or touching, of the list
+    rows ``idx`` (R, K) of the particles ``rows`` (R,) (None: all N)."""
     n = p.capacity
-    valid, j = pair_valid_mask(p, idx, exclude)
-    owner = valid & owns(jnp.arange(n, dtype=idx.dtype)[:, None], j)
+    valid, j = pair_valid_mask(p, idx, exclude, rows)
+    me = jnp.arange(n, dtype=idx.dtype) if rows is None else rows.astype(idx.dtype)
+    pos_i = p.pos if rows is None else p.pos[rows]
+    rad_i = p.radius if rows is None else p.radius[rows]
+    owner = valid & owns(me[:, None], j)
     # component by component: XLA:CPU fuses a gather into a size-3 minor-axis sum badly
-    sep = [p.pos[:, None, c] - p.pos[j, c] for c in range(3)]
+    sep = [pos_i[:, None, c] - p.pos[j, c] for c in range(3)]
     if period:
         sep[0] = sep[0] - period * jnp.round(sep[0] / period)
     d2 = sum(s * s for s in sep)
     # slightly generous reach: a slot let in needlessly costs one inactive law call, one left out
     # at round-off would lose a contact of overlap ~ 1e-7 R
-    reach = (p.radius[:, None] + p.radius[j]) * (1.0 + 1e-5) + margin
+    reach = (rad_i[:, None] + p.radius[j]) * (1.0 + 1e-5) + margin
     return owner & ((d2 <= reach * reach) | (hist.touching > 0)), j
 
 
@@ -158,8 +167,12 @@ def compact_slots(mask, size: int):
 
 
 def pair_forces(law, p: Particles, materials, idx, hist: ContactHistory, exclude, dt,
-                levels: tuple = (0.25, 0.5, 1.0, 2.0, 4.0), period: float = 0.0):
+                levels: tuple = (0.25, 0.5, 1.0, 2.0, 4.0), period: float = 0.0, rows=None):
     """Force (N, 3) and torque (N, 3) on each particle from its partners; new history; contact count.
+
+    ``rows`` (R,) int: ``idx``, ``hist`` and ``exclude`` hold the list rows of these particles
+    only (a shard of a row-split list, ``jaxdem.parallel``; None: all N); the forces still cover
+    all N particles (a partner's reaction included), the history and the count the R rows.
 
     The law is evaluated on a compacted buffer of candidate slots (owner slots within reach or
     still touching), not on all N K slots. ``levels`` (static) are the buffer sizes in candidates
@@ -173,14 +186,17 @@ def pair_forces(law, p: Particles, materials, idx, hist: ContactHistory, exclude
     pair stage took 1.8 ms with them against 2.3 ms with the ladder (0.25, 1, 4), for 2.4 s more
     compilation.
     """
-    n, k = idx.shape
-    cand, j = pair_candidates(p, idx, hist, exclude, law_margin(law), period)
+    nr, k = idx.shape
+    n = p.capacity
+    cand, j = pair_candidates(p, idx, hist, exclude, law_margin(law), period, rows)
     tables = _pair_tables(materials)
     j_flat, cand_flat = j.reshape(-1), cand.reshape(-1)
-    flat_hist = jax.tree_util.tree_map(lambda a: a.reshape((n * k,) + a.shape[2:]), hist)
+    flat_hist = jax.tree_util.tree_map(lambda a: a.reshape((nr * k,) + a.shape[2:]), hist)
 
     def evaluate(slots, ok):
         ii = (slots // k).astype(idx.dtype)
+        if rows is not None:
+            ii = rows.astype(idx.dtype)[ii]
         jj = j_flat[slots]
         ci = contact_inputs(p, materials, ii, jj, dt, tables, period)
         out = jax.vmap(law)(ci, jax.tree_util.tree_map(lambda a: a[slots], flat_hist))
@@ -192,14 +208,14 @@ def pair_forces(law, p: Particles, materials, idx, hist: ContactHistory, exclude
         seg = jnp.concatenate([jnp.where(ok, ii, n), jnp.where(ok, jj, n)])
         force = jax.ops.segment_sum(jnp.concatenate([f, -f]), seg, num_segments=n)
         torque = jax.ops.segment_sum(jnp.concatenate([ti, tj]), seg, num_segments=n)
-        dest = jnp.where(ok, slots, n * k)
+        dest = jnp.where(ok, slots, nr * k)
         new = jax.tree_util.tree_map(
-            lambda old, a: jnp.zeros_like(old).at[dest].set(a, mode="drop").reshape((n, k) + old.shape[1:]),
+            lambda old, a: jnp.zeros_like(old).at[dest].set(a, mode="drop").reshape((nr, k) + old.shape[1:]),
             flat_hist, out.history)
         return force, torque, new
 
     # small systems evaluate every slot: compaction would not pay for its compile time
-    caps = [] if n * k <= _SMALL else sorted({max(1, int(f * n)) for f in levels if max(1, int(f * n)) < n * k})
+    caps = [] if nr * k <= _SMALL else sorted({max(1, int(f * nr)) for f in levels if max(1, int(f * nr)) < nr * k})
     count = jnp.sum(cand_flat)
 
     def compact(cap):
@@ -208,7 +224,7 @@ def pair_forces(law, p: Particles, materials, idx, hist: ContactHistory, exclude
             return evaluate(slots, jnp.arange(cap) < count)
         return branch
 
-    branches = [compact(c) for c in caps] + [lambda _: evaluate(jnp.arange(n * k), cand_flat)]
+    branches = [compact(c) for c in caps] + [lambda _: evaluate(jnp.arange(nr * k), cand_flat)]
     if len(branches) == 1:
         force, torque, new_hist = branches[0](None)
     else:

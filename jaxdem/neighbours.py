@@ -217,13 +217,15 @@ def row_prefix_counts(mask, inclusive: bool = False):
     return jnp.matmul(mask.astype(jnp.float32), tri, precision=lax.Precision.HIGHEST).astype(jnp.int32)
 
 
-def rebuild_dense(spec: NeighbourSpec, position, cell_capacity: int, width: int):
+def rebuild_dense(spec: NeighbourSpec, position, cell_capacity: int, width: int, rows=None):
     """The Dense list jax-md's cell-list rebuild gives, slot for slot, in structure-of-arrays form
     (``spec.half``: its rows filtered to their owned pairs, ``owns``, order kept).
 
     Shapes: position (N, 3) (search positions, ``search_positions``); returns ``idx`` (N, width)
     int32 (sentinel N), the largest cell occupancy and the largest row occupancy (both () int32;
     above ``cell_capacity`` / ``width`` the list is incomplete and the caller flags an overflow).
+    ``rows`` (R,) int: build the rows of these particles only, ``idx`` (R, width) (a shard of a
+    row-split list, ``jaxdem.parallel``; the cells are still those of all N positions).
 
     Same candidates in the same order as ``jax_md.partition.neighbor_list`` (Dense, cell list):
     particles are sorted by cell hash (stable), sorted particle k sits in slot k mod C of its
@@ -245,7 +247,9 @@ def rebuild_dense(spec: NeighbourSpec, position, cell_capacity: int, width: int)
     order = jnp.argsort(hashes)  # stable, as jax-md's
     occupancy = _occupancy(spec, hashes)  # (cells,)
     start = jnp.cumsum(occupancy) - occupancy
-    near = jnp.sum(jnp.mod(cells[:, None, :] + shifts[None], per_side) * mult, axis=2)  # (N, 27)
+    me = jnp.arange(n, dtype=order.dtype) if rows is None else rows.astype(order.dtype)  # (R,) the rows built
+    nr = me.shape[0]
+    near = jnp.sum(jnp.mod(cells[me][:, None, :] + shifts[None], per_side) * mult, axis=2)  # (R, 27)
     c0, cn = start[near][..., None], occupancy[near][..., None]
     slot = jnp.arange(cell_capacity, dtype=jnp.int32)
     r = jnp.mod(slot - c0, cell_capacity)  # (N, 27, C): rank in the cell of the particle in slot s
@@ -256,16 +260,17 @@ def rebuild_dense(spec: NeighbourSpec, position, cell_capacity: int, width: int)
     # sorted positions (i sits at sorted position rank_i) and the body test sorted bodies
     sorted_pos = position[order]
     rank_i = jnp.zeros((n,), order.dtype).at[order].set(jnp.arange(n, dtype=order.dtype))
-    d = [position[:, a][:, None, None] - sorted_pos[:, a][k] for a in range(3)]
+    d = [position[me, a][:, None, None] - sorted_pos[:, a][k] for a in range(3)]
     if spec.period:
         d[0] = d[0] - spec.period * jnp.round(d[0] / spec.period)
     keep = valid & (d[0] * d[0] + d[1] * d[1] + d[2] * d[2] < cutoff_sq)
-    keep &= k != rank_i[:, None, None]
+    keep &= k != rank_i[me][:, None, None]
     if spec.half:
-        keep &= owns(jnp.arange(n, dtype=order.dtype)[:, None, None], order[k])
+        keep &= owns(me[:, None, None], order[k])
     if spec.groups:
         g = jnp.asarray(np.asarray(spec.groups, np.int32))
-        keep &= ~((g[:, None, None] >= 0) & (g[order][k] == g[:, None, None]))
+        gi = g[me][:, None, None]
+        keep &= ~((gi >= 0) & (g[order][k] == gi))
     # rank of each kept candidate in its row, in candidate order: a running count within each
     # cell's C slots plus the kept count of the row's earlier cells. Why not one running count
     # over the row's 27 C candidates (and a binary search of it per slot): two short counts plus
@@ -275,15 +280,15 @@ def rebuild_dense(spec: NeighbourSpec, position, cell_capacity: int, width: int)
     before = row_prefix_counts(per_cell)  # (N, 27)
     total = jnp.sum(per_cell, axis=1)
     rank = jnp.where(keep, inner - 1 + before[:, :, None], width)
-    dest = (jnp.arange(n, dtype=jnp.int32)[:, None, None] * (width + 1) + jnp.minimum(rank, width)).reshape(-1)
-    sorted_idx = jnp.full((n * (width + 1),), n, jnp.int32).at[dest].set(k.reshape(-1).astype(jnp.int32))
-    sorted_idx = sorted_idx.reshape(n, width + 1)[:, :width]
+    dest = (jnp.arange(nr, dtype=jnp.int32)[:, None, None] * (width + 1) + jnp.minimum(rank, width)).reshape(-1)
+    sorted_idx = jnp.full((nr * (width + 1),), n, jnp.int32).at[dest].set(k.reshape(-1).astype(jnp.int32))
+    sorted_idx = sorted_idx.reshape(nr, width + 1)[:, :width]
     want = jnp.arange(width, dtype=jnp.int32)[None, :]
     idx = jnp.where(want < total[:, None], order[jnp.minimum(sorted_idx, n - 1)], n)
     return idx.astype(jnp.int32), jnp.max(occupancy), jnp.max(total)
 
 
-def _update_dense(spec: NeighbourSpec, position, nbrs, **kwargs):
+def _update_dense(spec: NeighbourSpec, position, nbrs, rows=None, **kwargs):
     """jax-md's ``update`` (the same error bits) with :func:`rebuild_dense` as the rebuild, and
     one change to its trigger: the list is rebuilt once a particle that is *not parked* has moved
     skin / 2 since the last build. A slot parked by ``search_positions`` (an inactive one: at least
@@ -293,7 +298,8 @@ def _update_dense(spec: NeighbourSpec, position, nbrs, **kwargs):
     inserts, a sphere every few steps, and each jump to or from the park rebuilt the whole list
     (every 7 steps in the slice, where a rebuild costs five force evaluations). A slot that
     becomes active jumps from its park into the box and so still triggers: the list's rows are
-    complete for every pair of active particles at every step."""
+    complete for every pair of active particles at every step. ``rows``: a rebuild builds the
+    rows of these particles only (``rebuild_dense``; a row-split list's shard)."""
     displacement = spec.displacement()
     threshold_sq = (spec.skin / jnp.float32(2)) ** 2
     axis = 1 if spec.period else 0
@@ -301,7 +307,7 @@ def _update_dense(spec: NeighbourSpec, position, nbrs, **kwargs):
 
     def rebuild(arg):
         pos, err = arg
-        idx, cell_max, row_max = rebuild_dense(spec, pos, nbrs.cell_list_capacity, nbrs.max_occupancy)
+        idx, cell_max, row_max = rebuild_dense(spec, pos, nbrs.cell_list_capacity, nbrs.max_occupancy, rows)
         err = err.update(partition.PEC.CELL_LIST_OVERFLOW, cell_max > nbrs.cell_list_capacity)
         err = err.update(partition.PEC.NEIGHBOR_LIST_OVERFLOW, row_max > nbrs.max_occupancy)
         return nbrs.set(idx=idx, reference_position=pos, error=err)
@@ -338,17 +344,20 @@ def search_positions(pos, active, lo, park):
     return jnp.where(active[:, None], pos - lo, park)
 
 
-def remap_history(old_idx, new_idx, hist):
+def remap_history(old_idx, new_idx, hist, sentinel=None):
     """Move per-slot history (leaves of shape (N, K_old, ...)) to the new list (N, K_new).
 
     A new slot (i, k) takes the history of the old slot of i with the same partner j; new
-    partners start from zero. O(N K_old K_new), done only when the list changed.
+    partners start from zero. O(N K_old K_new), done only when the list changed. ``sentinel``:
+    the padding index (None: the row count N; a shard of a row-split list, ``jaxdem.parallel``,
+    holds R < N rows padded with N).
     """
     n = old_idx.shape[0]
+    pad = n if sentinel is None else sentinel
     if old_idx.shape[1] == 0 or new_idx.shape[1] == 0:  # an empty list: nothing to carry over
         return jax.tree_util.tree_map(lambda leaf: jnp.zeros(new_idx.shape + leaf.shape[2:], leaf.dtype), hist)
     k_old = old_idx.shape[1]
-    match = (old_idx[:, None, :] == new_idx[:, :, None]) & (new_idx[:, :, None] < n)  # (N, Kn, Ko)
+    match = (old_idx[:, None, :] == new_idx[:, :, None]) & (new_idx[:, :, None] < pad)  # (N, Kn, Ko)
     # a partner sits in at most one old slot, so the largest (slot + 1) over the matches names it
     # (0: no match): one fused integer reduction, half the cost of any + argmax on CPU
     src1 = jnp.max(jnp.where(match, jnp.arange(1, k_old + 1, dtype=jnp.int32), 0), axis=-1)  # (N, Kn)

@@ -57,12 +57,17 @@ def _drum(n, jd, one, two):
 
 
 def test_drum_rows_compare_with_the_better_liggghts_figure(tmp_path):
-    (tmp_path / "drum_5000.json").write_text(json.dumps(_drum(5000, 8.0e5, 1.4e6, 2.0e6)))
+    split = _drum(5000, 8.0e5, 1.4e6, 2.0e6)
+    split["jaxdem"]["row_split"] = {"devices": 2, "particle_steps_per_s": 1.2e6, "over_one_device_by_round": [1.5, 1.234]}
+    (tmp_path / "drum_5000.json").write_text(json.dumps(split))
     (tmp_path / "drum_20000.json").write_text(json.dumps(_drum(20000, 6.0e5, 1.5e6, None)))
     once = bench_report.render("# B\n", tmp_path)
-    assert ("| drum_5000.json | 5000 | 12500 / 10000 / 4000 | 8e+05 | 2 | 1.4e+06 | 2e+06 | 0.4 | 3.14 / 2.70 | 26 |"
-            in once)  # 8e5 / max(1.4e6, 2e6)
+    assert ("| drum_5000.json | 5000 | 12500 / 10000 / 4000 | 8e+05 | 2 | 1.4e+06 | 2e+06 | 0.4 | 3.14 / 2.70 | 26 "
+            "| 1.2e+06 (2 devices) | 0.6 |" in once)  # 8e5 / max(1.4e6, 2e6); 1.2e6 / 2e6
     assert "| drum_20000.json | 20000 |" in once and "| 1.5e+06 | not run | 0.4 |" in once
+    assert once.rstrip().count("| not run | not run |") == 1  # the 20 000 row has no row-split run
+    assert "drum_5000.json: the row split over 2 devices against the one-device step, round by round" in once
+    assert "): 1.50x, 1.23x." in once
     assert once.index("drum_5000.json |") < once.index("drum_20000.json |")  # by N
     assert bench_report.render(once, tmp_path) == once
 
