@@ -106,7 +106,7 @@ def drum_section(files: dict) -> str:
     """The drum against LIGGGHTS, one row per ``drum_*.json`` (``experiments.bench_drum --peer``)."""
     lines = ["Case and protocol: `experiments/bench_drum.py` (LIGGGHTS deck in `experiments/peer/`); each row is one "
              "invocation, LIGGGHTS run in it on 1 and on 2 MPI ranks where the JSON has them.", "",
-             "    python -m experiments.bench_drum --n 5000 --peer --ranks 1,2 --out experiments/results/bench/drum_5000.json",
+             "    python -m experiments.bench_drum --n 5000 --peer --ranks 1,2 --row-split 2 --out experiments/results/bench/drum_5000.json",
              "",
              "`--row-split 2` (the last two columns) times the same turned state again with the list split by rows "
              "over 2 host devices (`jaxdem.parallel.RowSplitStep`).", "",
