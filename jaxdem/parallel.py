@@ -121,8 +121,9 @@ def _local_step(system: System, state: State) -> State:
 class RowSplitStep:
     """``step(system, state)`` of the engine with the neighbour list split by rows over ``mesh``
     (module docstring). Hashable, so ``engine.run`` compiles its segment once; give it to the
-    driver as ``engine.Hooks(step_fn=RowSplitStep(mesh), place=RowSplitStep(mesh).place)``
-    (``hooks``), which also places a reallocated state's shards before each segment."""
+    driver as ``split = RowSplitStep(mesh); engine.Hooks(step_fn=split, place=split.place)``: the
+    driver then also places a reallocated state's shards before each segment. A case it cannot
+    split raises ConfigError when the step is traced (``check``)."""
 
     mesh: Mesh
 
@@ -145,6 +146,7 @@ class RowSplitStep:
         return jax.device_put(state, shardings)
 
     def __call__(self, system: System, state: State) -> State:
+        self.check(system, state)  # static facts: raised while tracing, before shard_map sees the shapes
         specs = state_specs(state)
         sys_specs = jax.tree_util.tree_map(lambda _: P(), system)
         return jax.shard_map(_local_step, mesh=self.mesh, in_specs=(sys_specs, specs), out_specs=specs,
