@@ -229,16 +229,22 @@ def drift(p: Particles, dt):
     return replace(p, pos=p.pos + jnp.where(p.active[:, None], dt * p.vel, 0.0))
 
 
-def update_neighbours(system: System, state: State, p: Particles):
-    """Stage 2: jax-md update; remap pair history to the new slots when the list was rebuilt."""
-    nbrs = state.nbrs.update(search_positions(p.pos, p.active, system.lo, system.park))
+def update_neighbours(system: System, state: State, p: Particles, rows=None):
+    """Stage 2: jax-md update; remap pair history to the new slots when the list was rebuilt.
+
+    ``rows``: (R,) int32, the rows this list holds (a shard of a row-split list,
+    ``jaxdem.parallel``: a rebuild builds only these rows, padded with the particle count N);
+    None: all N rows."""
+    search = search_positions(p.pos, p.active, system.lo, system.park)
+    nbrs = state.nbrs.update(search) if rows is None else state.nbrs.update(search, rows=rows)
     # a rebuild, and only a rebuild, moves the reference positions (it runs once some sphere has
     # moved skin / 2); comparing them costs N x 3 per step where comparing the lists cost N x K,
     # and a rebuild that left the list as it was remaps the history onto itself (identity)
     rebuilt = jnp.any(nbrs.reference_position != state.nbrs.reference_position)
+    sentinel = None if rows is None else p.capacity
     # in a batch, a member whose list was kept remaps onto the same list: the identity (jaxdem.members)
-    hist = lax.cond(any_member(rebuilt), lambda h: remap_history(state.nbrs.idx, nbrs.idx, h), lambda h: h,
-                    state.pair_hist)
+    hist = lax.cond(any_member(rebuilt), lambda h: remap_history(state.nbrs.idx, nbrs.idx, h, sentinel=sentinel),
+                    lambda h: h, state.pair_hist)
     return nbrs, hist
 
 

@@ -41,11 +41,9 @@ from jax import lax
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 from jax_md import partition
 
-from .engine import State, System, error_bits, half_kick, drift
+from .engine import State, System, drift, error_bits, half_kick, update_neighbours
 from .errors import ConfigError
 from .forces import pair_forces, wall_forces
-from .members import any_member
-from .neighbours import remap_history, search_positions
 from .pytree import replace
 
 AXIS = "rows"
@@ -64,8 +62,7 @@ def state_specs(state: State):
     exclusions split by particle over ``AXIS``, everything else replicated."""
     rep = jax.tree_util.tree_map(lambda _: P(), state)
     split = lambda tree: jax.tree_util.tree_map(lambda _: P(AXIS), tree)
-    nbrs = replace(rep.nbrs, idx=P(AXIS)) if dataclasses.is_dataclass(rep.nbrs) else rep.nbrs
-    return replace(rep, nbrs=nbrs, pair_hist=split(state.pair_hist), wall_hist=split(state.wall_hist),
+    return replace(rep, nbrs=replace(rep.nbrs, idx=P(AXIS)), pair_hist=split(state.pair_hist), wall_hist=split(state.wall_hist),
                    exclude=P(AXIS))
 
 
@@ -80,10 +77,7 @@ def _local_step(system: System, state: State) -> State:
     dt = system.dt
     p = drift(half_kick(state.particles, state.force, state.torque, dt), dt)
 
-    nbrs = state.nbrs.update(search_positions(p.pos, p.active, system.lo, system.park), rows=rows)
-    rebuilt = jnp.any(nbrs.reference_position != state.nbrs.reference_position)  # the same on every device
-    pair_hist = lax.cond(any_member(rebuilt), lambda h: remap_history(state.nbrs.idx, nbrs.idx, h, sentinel=n),
-                         lambda h: h, state.pair_hist)
+    nbrs, pair_hist = update_neighbours(system, state, p, rows=rows)  # the trigger reads replicated positions
     time = state.time + dt
 
     fp, tp, pair_hist, n_contacts = pair_forces(system.pair_law, p, system.materials, nbrs.idx, pair_hist,

@@ -88,6 +88,10 @@ def test_drum_table_leaves_the_n_spread_to_the_scaling_section(tmp_path):
     out = drum_section({"drum_5000.json": _drum(5000, 8.0e5, 1.4e6, 2.0e6),
                         "drum_20000.json": _drum(20000, 6.4e5, 1.5e6, None)})
     assert "above the smallest" not in out and "judged on one engine version in the scaling section" in out
+    noted = _drum(5000, 8.0e5, 1.4e6, 2.0e6)
+    noted["note"] = "machine shared with a test run"  # bench_drum --note
+    assert "drum_5000.json: machine shared with a test run." in drum_section({"drum_5000.json": noted})
+    assert "drum_5000.json: machine" not in out
 
 
 def test_gradient_rows_give_cost_memory_and_agreement(tmp_path):
