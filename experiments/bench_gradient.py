@@ -14,7 +14,7 @@ forward run (of the best times, and the median over rounds of each round's own r
 program (``memory_analysis``: temporaries = the peak working set of the tape), the host peak RSS,
 and central finite differences of the outcome in each parameter (1 % steps) for comparison.
 
-    python -m experiments.bench_gradient [--n 1000] [--steps 400] [--segment 50] [--json]
+    python -m experiments.bench_gradient [--n 1000] [--steps 400] [--segment 50] [--float64] [--no-plain] [--json]
 """
 from __future__ import annotations
 
@@ -105,7 +105,9 @@ def main(argv=None) -> int:
     ap.add_argument("--settle", type=int, default=3000)
     ap.add_argument("--rpm", type=float, default=RPM)
     ap.add_argument("--repeats", type=int, default=5, help="interleaved timing rounds")
-    ap.add_argument("--no-plain", action="store_true", help="skip the un-checkpointed gradient")
+    ap.add_argument("--no-plain", action="store_true",
+                    help="skip the un-checkpointed gradient (its working set, GBs, slows the other programs' rounds)")
+    ap.add_argument("--note", default=None, help="a line recorded in the JSON (BENCHMARKS.md prints it under the table)")
     ap.add_argument("--float64", action="store_true")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--out", default=None)
@@ -119,6 +121,8 @@ def main(argv=None) -> int:
            "dtype": jnp.dtype(dtype).name, "rpm": a.rpm, "settle_steps": a.settle,
            "contacts_per_particle_at_start": 2.0 * int(state.n_contacts) / int(np.asarray(state.particles.active).sum()),
            "outcome": "centre-of-mass height (m)", "parameters": list(PARAMETERS)}
+    if a.note:
+        res["note"] = a.note
 
     fwd = jax.jit(outcome_fn(system, state, a.steps, a.segment, checkpoint=False))
     # forward mode: one pass carrying 3 tangents (jacfwd vmaps the jvp over the basis)

@@ -181,8 +181,12 @@ def gradient_section(files: dict) -> str:
     ratio of best times where the file has no rounds)."""
     lines = ["Case: `experiments/bench_gradient.py` (the drum of bench_drum, settled, then turning; outcome the bed's "
              "centre-of-mass height; gradient in the drum speed, the friction and the restitution).", "",
-             "    python -m experiments.bench_gradient --out experiments/results/bench/gradient_float32.json",
-             "    python -m experiments.bench_gradient --float64 --out experiments/results/bench/gradient_float64.json",
+             "    python -m experiments.bench_gradient --no-plain --out experiments/results/bench/gradient_float32.json",
+             "    python -m experiments.bench_gradient --float64 --no-plain --out experiments/results/bench/gradient_float64.json",
+             "",
+             "`--no-plain` leaves out the un-checkpointed reverse mode: its tape (gigabytes of XLA temporaries, the row "
+             "where a file has it) slowed the rounds of the programs timed beside it; `JAXDEM_XLA_FLAGS=0` before the "
+             "command gives the `_library_fusions` files (XLA's default fusions).",
              "",
              "| file | dtype | XLA library fusions | N | steps (segment) | mode | seconds | x forward | "
              "x forward, paired median (rounds) | XLA temporaries (MB) | rel. difference from FD | from forward mode |",

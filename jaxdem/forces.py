@@ -204,10 +204,15 @@ def pair_forces(law, p: Particles, materials, idx, hist: ContactHistory, exclude
         f = jnp.where(okv, out.force, 0.0)
         ti = jnp.where(okv, out.torque[:, 0, :], 0.0)
         tj = jnp.where(okv, out.torque[:, 1, :], 0.0)
-        # scatter-add onto both partners (inactive lanes go to segment n, which is dropped)
-        seg = jnp.concatenate([jnp.where(ok, ii, n), jnp.where(ok, jj, n)])
-        force = jax.ops.segment_sum(jnp.concatenate([f, -f]), seg, num_segments=n)
-        torque = jax.ops.segment_sum(jnp.concatenate([ti, tj]), seg, num_segments=n)
+        # scatter-add onto both partners (inactive lanes go to row n, which is dropped): the i
+        # side, then the j side, as one segment_sum of the two concatenated would add them. Why
+        # two scatters and not that concatenation: under jacfwd's vmap the concatenated tangents
+        # (T, 2C, 3) were copied into the scatter's layout, 0.59 ms of a 2.8 ms step (N = 1 000,
+        # experiments.profile_step --case gradient)
+        si, sj = jnp.where(ok, ii, n), jnp.where(ok, jj, n)
+        zero = jnp.zeros((n, 3), f.dtype)
+        force = zero.at[si].add(f, mode="drop").at[sj].add(-f, mode="drop")
+        torque = zero.at[si].add(ti, mode="drop").at[sj].add(tj, mode="drop")
         dest = jnp.where(ok, slots, nr * k)
         new = jax.tree_util.tree_map(
             lambda old, a: jnp.zeros_like(old).at[dest].set(a, mode="drop").reshape((nr, k) + old.shape[1:]),
