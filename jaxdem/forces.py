@@ -204,10 +204,10 @@ def pair_forces(law, p: Particles, materials, idx, hist: ContactHistory, exclude
         f = jnp.where(okv, out.force, 0.0)
         ti = jnp.where(okv, out.torque[:, 0, :], 0.0)
         tj = jnp.where(okv, out.torque[:, 1, :], 0.0)
-        # scatter-add onto both partners (inactive lanes go to row n, which is dropped): the i
-        # side, then the j side, as one segment_sum of the two concatenated would add them. Why
-        # two scatters and not that concatenation: under jacfwd's vmap the concatenated tangents
-        # (T, 2C, 3) were copied into the scatter's layout, 0.59 ms of a 2.8 ms step (N = 1 000,
+        # scatter-add onto both partners (inactive lanes go to row n, which is dropped), the i
+        # side, then the j side. Why two scatters and not one segment_sum of [f, -f] over the
+        # concatenated indices: under jacfwd's vmap the concatenated tangents (T, 2C, 3) were
+        # copied into the scatter's layout, 0.59 ms of a 2.8 ms step (N = 1 000, float32,
         # experiments.profile_step --case gradient)
         si, sj = jnp.where(ok, ii, n), jnp.where(ok, jj, n)
         zero = jnp.zeros((n, 3), f.dtype)
