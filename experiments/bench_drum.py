@@ -18,8 +18,8 @@ has loosened it (``engine.shrink_neighbours``; LIGGGHTS' paged lists have no wid
 
 ``--row-split D``: the timed part is run a second time from the same turned state with the list
 split by rows over D host devices (``jaxdem.parallel.RowSplitStep``; the process starts with
-``--xla_force_host_platform_device_count=D``), recorded as ``jaxdem_row_split`` beside the
-one-device figure, each with its ratio to LIGGGHTS; then one more timed part of each, alternating
+``--xla_force_host_platform_device_count=D``), recorded as ``jaxdem.row_split`` beside the
+one-device figure (``ratio_row_split_over_liggghts`` beside ``ratio_jaxdem_over_liggghts``); then one more timed part of each, alternating
 (``rounds_particle_steps_per_s``, ``over_one_device_by_round``), as the machine's speed drifts.
 
 Sanity figures of the timed part: particle-particle contacts per particle (each contact

@@ -241,9 +241,8 @@ def update_neighbours(system: System, state: State, p: Particles, rows=None):
     # moved skin / 2); comparing them costs N x 3 per step where comparing the lists cost N x K,
     # and a rebuild that left the list as it was remaps the history onto itself (identity)
     rebuilt = jnp.any(nbrs.reference_position != state.nbrs.reference_position)
-    sentinel = None if rows is None else p.capacity
     # in a batch, a member whose list was kept remaps onto the same list: the identity (jaxdem.members)
-    hist = lax.cond(any_member(rebuilt), lambda h: remap_history(state.nbrs.idx, nbrs.idx, h, sentinel=sentinel),
+    hist = lax.cond(any_member(rebuilt), lambda h: remap_history(state.nbrs.idx, nbrs.idx, h, sentinel=p.capacity),
                     lambda h: h, state.pair_hist)
     return nbrs, hist
 
