@@ -38,7 +38,7 @@ from .errors import ConfigError, SimulationError
 from .forces import pair_forces, wall_forces
 from .materials import MaterialTable, effective_youngs, rayleigh_time_step
 from .members import any_member
-from .neighbours import NeighbourSpec, cell_occupancy, remap_history, search_positions
+from .neighbours import NeighbourSpec, cell_occupancy, remap_history, search_positions, sized_cell_capacity
 from .pytree import pytree_dataclass, replace, static_field
 from .state import Particles
 
@@ -377,17 +377,20 @@ def overflow_kind(nbrs) -> str:
 
 def grow_neighbours(system: System, state: State, kind: str, extra_capacity: int) -> State:
     """``state`` with room for what overflowed (``kind``, ``overflow_kind``). A cell-only
-    overflow raises the cell capacity (to the fresh sizing from the current positions, at least
-    a quarter more, at least one more) and keeps the list, its width and its history as they
+    overflow (a cell or a column of three, ``neighbours.rebuild_dense``) raises the cell capacity
+    (to the fresh sizing from the current positions, at least a quarter more, at least one more) and keeps the list, its width and its history as they
     are: the list's rows did not overflow, and a wider list costs every step of the pair stage.
     A row overflow reallocates (``reallocate(grow_only=True)``), one slot wider at least."""
     nbrs = state.nbrs
     cap, width = int(nbrs.cell_list_capacity or 0), int(nbrs.idx.shape[1])
     if kind == "cell" and cap:
         p = state.particles
-        # the allocator's own cell sizing (occupancy x multiplier + a quarter of the extra), without building a list
-        occ = int(_cell_occupancy_jit(system.neighbour, p.pos, p.active, system.lo, system.park))
-        fresh = int(occ * system.neighbour.capacity_multiplier) + int(extra_capacity) // 4
+        # the allocator's own cell sizing (occupancy x multiplier, and at least the columns' sizing,
+        # + a quarter of the extra), without building a list
+        spec = system.neighbour
+        occ = int(_cell_occupancy_jit(spec, p.pos, p.active, system.lo, system.park))
+        columns = sized_cell_capacity(spec, search_positions(p.pos, p.active, system.lo, system.park))
+        fresh = max(int(occ * spec.capacity_multiplier), columns) + int(extra_capacity) // 4
         return replace(state, nbrs=nbrs.set(cell_list_capacity=max(fresh, -(-5 * cap // 4), cap + 1)))
     return reallocate(system, state, extra_capacity=extra_capacity, grow_only=True, min_width=width + 1)
 

@@ -12,8 +12,8 @@
   list keeps jax-md's own (full) rows; the pair stage takes the owned slot of either kind.
   The list is rebuilt when a particle that is not parked has moved more than skin / 2
   (``_update_dense``; jax-md's trigger counts parked slots too). The rebuild is ``rebuild_dense``:
-  jax-md's Dense cell-list list slot for slot (its owned slots, order kept; tested against it),
-  without its cell grid. jax-md still allocates (host side: the capacities).
+  the partners of jax-md's Dense cell-list rows (its owned ones; tested against it), read from
+  columns of three cells, in another order. jax-md still allocates (host side: the capacities).
 * Inactive slots are parked on a lattice outside the domain whose cells fold (jax-md hashes cells
   modulo the grid) onto distinct cells, so they never crowd one cell.
 * Periodic along x (``period`` > 0, the box's x length): positions are not wrapped; jax-md's
@@ -170,12 +170,14 @@ def _allocator(spec: NeighbourSpec):
             nbrs = fns.allocate(positions, extra_capacity=extra_capacity + min_width - nbrs.idx.shape[1])
         if nbrs.cell_list_fn is not None:
             # jax-md adds the same extra to the cell list's capacity as to the list width; every
-            # rebuild costs N x 27 x cell capacity, so the cell list grows by a quarter of it only
-            # (it is sized from the same positions, so it holds them; an overflow reallocates again)
+            # rebuild costs N x 13.5 x cell capacity (rebuild_dense), so the cell list grows by a
+            # quarter of it only (it is sized from the same positions, so its cells hold them, and
+            # at least to the capacity whose columns hold them; an overflow reallocates again)
             extra_cells = int(extra_capacity) // 4
             cells = cell_fns.allocate(positions, extra_capacity=extra_cells)
-            if cells.cell_capacity < min_cell_capacity:
-                cells = cell_fns.allocate(positions, extra_capacity=extra_cells + min_cell_capacity - cells.cell_capacity)
+            floor = max(int(min_cell_capacity), sized_cell_capacity(spec, positions))
+            if cells.cell_capacity < floor:
+                cells = cell_fns.allocate(positions, extra_capacity=extra_cells + floor - cells.cell_capacity)
             nbrs = nbrs.set(cell_list_fn=cell_fns, cell_list_capacity=cells.cell_capacity, update_fn=update)
             if spec.half:
                 # jax-md's rows filtered to their owned pairs (what the rebuild gives), on the host
@@ -217,31 +219,71 @@ def row_prefix_counts(mask, inclusive: bool = False):
     return jnp.matmul(mask.astype(jnp.float32), tri, precision=lax.Precision.HIGHEST).astype(jnp.int32)
 
 
+#: the rebuild reads each neighbour column (three cells along x) as one range of the cell-sorted
+#: order, padded to ``run_capacity(C)`` = floor(RUN_FACTOR C) spheres (C: the cell capacity). Why
+#: 1.5: the fullest column of the loaded device slice held 16 spheres where its fullest cell held
+#: 9 and C was 12 (the turning 5 000-sphere drum: 12, 8 and 12); a column past it flags the cell
+#: list's overflow and the driver grows C
+RUN_FACTOR = 1.5
+
+
+def run_capacity(cell_capacity: int) -> int:
+    """Spheres per neighbour column the rebuild reads, floor(``RUN_FACTOR`` x cell capacity)."""
+    return int(cell_capacity) * 3 // 2
+
+
+def column_capacity(spec: NeighbourSpec, position) -> int:
+    """Host int: the smallest cell capacity C whose ``run_capacity(C)`` holds the fullest column
+    of three cells along x (wrapping as the grid does) at ``position`` (N, 3) search positions."""
+    _, per_side, count, _, _ = _grid(spec)
+    nx, ny, nz = (int(v) for v in np.asarray(per_side).reshape(-1))
+    occ = np.asarray(_occupancy(spec, _cells(spec, jnp.asarray(position))[1])).reshape(nz, ny, nx)
+    column = occ + np.roll(occ, 1, axis=2) + np.roll(occ, -1, axis=2)
+    return -(-2 * int(column.max(initial=0)) // 3)
+
+
+def sized_cell_capacity(spec: NeighbourSpec, position) -> int:
+    """Host int: the cell capacity the rebuild's columns are sized for at ``position``:
+    ``capacity_multiplier`` x ``column_capacity`` (the columns get the margin jax-md gives the
+    cells, occupancy x multiplier). Why a margin: a column past its run capacity re-runs the
+    segment and recompiles the step (the loaded device slice overflowed within 1 000 steps with
+    columns sized exactly, 63 s of compilation on one core)."""
+    return int(np.ceil(spec.capacity_multiplier * column_capacity(spec, position)))
+
+
 def rebuild_dense(spec: NeighbourSpec, position, cell_capacity: int, width: int, rows=None):
-    """The Dense list jax-md's cell-list rebuild gives, slot for slot, in structure-of-arrays form
-    (``spec.half``: its rows filtered to their owned pairs, ``owns``, order kept).
+    """The Dense list of jax-md's cell-list rebuild -- every pair (i, j), j != i, within
+    cutoff + skin, not of one rigid body (``spec.groups``) -- in structure-of-arrays form
+    (``spec.half``: each pair in its owner's row only, ``owns``).
 
     Shapes: position (N, 3) (search positions, ``search_positions``); returns ``idx`` (N, width)
-    int32 (sentinel N), the largest cell occupancy and the largest row occupancy (both () int32;
-    above ``cell_capacity`` / ``width`` the list is incomplete and the caller flags an overflow).
-    ``rows`` (R,) int: build the rows of these particles only, ``idx`` (R, width) (a shard of a
-    row-split list, ``jaxdem.parallel``; the cells are still those of all N positions).
+    int32 (sentinel N), the cell capacity the rebuild needed and the largest row occupancy (both
+    () int32; above ``cell_capacity`` / ``width`` the list is incomplete and the caller flags an
+    overflow). ``rows`` (R,) int: build the rows of these particles only, ``idx`` (R, width) (a
+    shard of a row-split list, ``jaxdem.parallel``; the cells are still those of all N positions).
 
-    Same candidates in the same order as ``jax_md.partition.neighbor_list`` (Dense, cell list):
-    particles are sorted by cell hash (stable), sorted particle k sits in slot k mod C of its
-    cell (C = ``cell_capacity``), rows scan the 27 neighbour cells in jax-md's order and each
-    cell's C slots in slot order; a candidate j is kept when j != i, j is not of i's rigid body
-    (``spec.groups``) and |r_i - r_j|^2 < (cutoff + skin)^2 (nearest x image when periodic);
-    the row keeps its first ``width`` kept candidates (``spec.half``: owned candidates only; their
-    particle index is then gathered for every candidate lane). Why not jax-md's own: it materialises
-    the whole cell grid (cells x C x 3 positions, mostly empty in a drum's bounding box) and
-    gathers candidate positions as (N, 27 C, 3) blocks twice; here the cells are ranges of the
-    sorted order (one start and count per cell), the distances are taken per component on 1-D
-    gathers of the cell-sorted positions, and the compaction scatters each kept candidate to
-    its rank in the row (column ``width`` collects the overflow and is dropped).
+    The cells are jax-md's (``_grid``: size at least cutoff + skin, hashed x fastest, at least 3
+    per side), the particles sorted by cell hash (stable). A row's candidates are its cell's 27
+    neighbours taken as 9 columns of three cells along x (dy, dz in jax-md's order): a column is
+    one range of the sorted order, or two where it wraps at the grid's x ends, read into
+    ``run_capacity(cell_capacity)`` lanes; the row keeps its first ``width`` kept candidates in
+    column order, by sorted position within a column. The same set of partners as jax-md's rows
+    (tested), in another order. Needed capacity: the largest cell occupancy, and the smallest C
+    whose run capacity holds the fullest column.
+
+    Why columns and not jax-md's 27 cells of C slots each: C is sized for the fullest cell and
+    most cells hold far fewer (loaded device slice: mean 2.2 spheres per occupied cell, C = 12;
+    14 % of the 27 C lanes held a sphere), while a column of three is padded once: 13.5 C lanes
+    per row instead of 27 C, half the distance tests, running counts and scatter (the rebuild of
+    the turning 5 000-sphere drum 18.9 -> 10.3 ms, same rows). The distances are taken per
+    component on 1-D gathers of the cell-sorted positions, and the compaction scatters each kept
+    candidate to its rank in the row (column ``width`` collects the overflow and is dropped).
     """
     n = position.shape[0]
-    _, per_side, _, mult, shifts = _grid(spec)
+    _, per_side, _, mult, _ = _grid(spec)
+    per_side, mult = np.asarray(per_side).reshape(-1), np.asarray(mult).reshape(-1)
+    nx = int(per_side[0])
+    lanes = run_capacity(cell_capacity)
     cutoff_sq = (spec.cutoff + spec.skin) ** 2
     cells, hashes = _cells(spec, position)  # (N, 3), (N,)
     order = jnp.argsort(hashes)  # stable, as jax-md's
@@ -249,12 +291,24 @@ def rebuild_dense(spec: NeighbourSpec, position, cell_capacity: int, width: int,
     start = jnp.cumsum(occupancy) - occupancy
     me = jnp.arange(n, dtype=order.dtype) if rows is None else rows.astype(order.dtype)  # (R,) the rows built
     nr = me.shape[0]
-    near = jnp.sum(jnp.mod(cells[me][:, None, :] + shifts[None], per_side) * mult, axis=2)  # (R, 27)
-    c0, cn = start[near][..., None], occupancy[near][..., None]
-    slot = jnp.arange(cell_capacity, dtype=jnp.int32)
-    r = jnp.mod(slot - c0, cell_capacity)  # (N, 27, C): rank in the cell of the particle in slot s
-    valid = r < cn
-    k = jnp.minimum(c0 + r, n - 1)  # (N, 27, C) position in the sorted order
+    c = cells[me]
+    dyz = np.array([(dy, dz) for dz in (-1, 0, 1) for dy in (-1, 0, 1)], np.int32)  # (9, 2)
+    col = (jnp.mod(c[:, 1:2] + dyz[None, :, 0], per_side[1]) * mult[1]
+           + jnp.mod(c[:, 2:3] + dyz[None, :, 1], per_side[2]) * mult[2])  # (R, 9) hash at x = 0
+    cx = c[:, 0:1]
+    # cells x - 1 .. x + 1 are hashes h - 1 .. h + 1 (contiguous in the sorted order) except at
+    # the grid's x ends, where the wrapped cell is a second range
+    first = start[col + jnp.maximum(cx - 1, 0)]
+    last = col + jnp.minimum(cx + 1, nx - 1)
+    len1 = start[last] + occupancy[last] - first
+    wrap = col + jnp.where(cx == 0, nx - 1, 0)
+    len2 = jnp.where((cx == 0) | (cx == nx - 1), occupancy[wrap], 0)
+    run = len1 + len2  # (R, 9) spheres in each column
+    t = jnp.arange(lanes, dtype=order.dtype)
+    len1 = len1[..., None]
+    k = jnp.where(t < len1, first[..., None] + t, start[wrap][..., None] + t - len1)  # (R, 9, lanes)
+    valid = t < run[..., None]
+    k = jnp.clip(k, 0, n - 1)
     # candidates are read from the cell-sorted copies (neighbouring cells are near in memory);
     # the particle index order[k] is looked up for the kept ones only: the self test compares
     # sorted positions (i sits at sorted position rank_i) and the body test sorted bodies
@@ -272,20 +326,22 @@ def rebuild_dense(spec: NeighbourSpec, position, cell_capacity: int, width: int,
         gi = g[me][:, None, None]
         keep &= ~((gi >= 0) & (g[order][k] == gi))
     # rank of each kept candidate in its row, in candidate order: a running count within each
-    # cell's C slots plus the kept count of the row's earlier cells. Why not one running count
-    # over the row's 27 C candidates (and a binary search of it per slot): two short counts plus
-    # one scatter cost about a fifth (measured on the loaded device slice)
-    inner = row_prefix_counts(keep, inclusive=True)  # (N, 27, C)
-    per_cell = inner[:, :, -1]
-    before = row_prefix_counts(per_cell)  # (N, 27)
-    total = jnp.sum(per_cell, axis=1)
+    # column plus the kept count of the row's earlier columns. Why not one running count over
+    # the row's candidates (and a binary search of it per slot): two short counts plus one
+    # scatter cost about a fifth (measured on the loaded device slice)
+    inner = row_prefix_counts(keep, inclusive=True)  # (R, 9, lanes)
+    per_col = inner[:, :, -1]
+    before = row_prefix_counts(per_col)  # (R, 9)
+    total = jnp.sum(per_col, axis=1)
     rank = jnp.where(keep, inner - 1 + before[:, :, None], width)
     dest = (jnp.arange(nr, dtype=jnp.int32)[:, None, None] * (width + 1) + jnp.minimum(rank, width)).reshape(-1)
     sorted_idx = jnp.full((nr * (width + 1),), n, jnp.int32).at[dest].set(k.reshape(-1).astype(jnp.int32))
     sorted_idx = sorted_idx.reshape(nr, width + 1)[:, :width]
     want = jnp.arange(width, dtype=jnp.int32)[None, :]
     idx = jnp.where(want < total[:, None], order[jnp.minimum(sorted_idx, n - 1)], n)
-    return idx.astype(jnp.int32), jnp.max(occupancy), jnp.max(total)
+    # the smallest C with floor(3 C / 2) >= the fullest column is ceil(2 run / 3)
+    needed = jnp.maximum(jnp.max(occupancy), -(-2 * jnp.max(run) // 3)).astype(jnp.int32)
+    return idx.astype(jnp.int32), needed, jnp.max(total)
 
 
 def _update_dense(spec: NeighbourSpec, position, nbrs, rows=None, **kwargs):
@@ -307,8 +363,8 @@ def _update_dense(spec: NeighbourSpec, position, nbrs, rows=None, **kwargs):
 
     def rebuild(arg):
         pos, err = arg
-        idx, cell_max, row_max = rebuild_dense(spec, pos, nbrs.cell_list_capacity, nbrs.max_occupancy, rows)
-        err = err.update(partition.PEC.CELL_LIST_OVERFLOW, cell_max > nbrs.cell_list_capacity)
+        idx, cells_needed, row_max = rebuild_dense(spec, pos, nbrs.cell_list_capacity, nbrs.max_occupancy, rows)
+        err = err.update(partition.PEC.CELL_LIST_OVERFLOW, cells_needed > nbrs.cell_list_capacity)
         err = err.update(partition.PEC.NEIGHBOR_LIST_OVERFLOW, row_max > nbrs.max_occupancy)
         return nbrs.set(idx=idx, reference_position=pos, error=err)
 

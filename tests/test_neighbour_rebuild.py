@@ -1,7 +1,8 @@
-"""``neighbours.rebuild_dense`` against jax-md's own Dense cell-list rebuild, slot for slot (full
-rows; half rows against jax-md's rows filtered to their owned pairs by a per-row loop), the
-ownership rule, the parked-slot trigger rule of ``neighbours._update_dense``, and
-``remap_history`` against a per-row dictionary.
+"""``neighbours.rebuild_dense`` against jax-md's own Dense cell-list rebuild, row by row as sets of
+partners (full rows; half rows against jax-md's rows filtered to their owned pairs by a per-row
+loop), its overflow bits (a cell, a column of three cells, a row), the ownership rule, the
+parked-slot trigger rule of ``neighbours._update_dense``, and ``remap_history`` against a
+per-row dictionary.
 
 Cases: free and x-periodic boxes, with and without rigid-body groups, float32 and float64,
 inactive slots parked, and capacities too small (the overflow bits must be jax-md's).
@@ -18,7 +19,8 @@ import pytest
 from jax_md import partition
 
 from jaxdem.contact import ContactHistory
-from jaxdem.neighbours import HALF_SHARE, NeighbourSpec, owns, rebuild_dense, remap_history, search_positions
+from jaxdem.neighbours import (HALF_SHARE, NeighbourSpec, column_capacity, owns, rebuild_dense, remap_history,
+                               search_positions, sized_cell_capacity)
 
 
 def _case(n, periodic, grouped, dtype, seed=0, parked=0):
@@ -54,6 +56,15 @@ def _owned_rows(full, width):
     return out
 
 
+def _rows(idx):
+    """Each row's partners as a sorted tuple (sentinel dropped); rows hold no repeats."""
+    idx = np.asarray(idx)
+    n = idx.shape[0]
+    out = [tuple(sorted(int(j) for j in r if j < n)) for r in idx]
+    assert all(len(set(r)) == len(r) for r in out)
+    return out
+
+
 def test_owns_takes_one_slot_of_each_pair_and_half_of_each_row():
     i, j = np.meshgrid(np.arange(300), np.arange(300), indexing="ij")
     o = np.asarray(owns(jnp.asarray(i), jnp.asarray(j)))
@@ -65,7 +76,7 @@ def test_owns_takes_one_slot_of_each_pair_and_half_of_each_row():
 
 @pytest.mark.parametrize("periodic,grouped,x64", [(False, False, False), (True, False, False),
                                                   (True, True, False), (True, True, True)])
-def test_rebuild_is_jaxmd_slot_for_slot(periodic, grouped, x64):
+def test_rebuild_has_jaxmds_partners(periodic, grouped, x64):
     dtype = jnp.float64 if x64 else jnp.float32
     spec, pos, active, park, rng = _case(1200, periodic, grouped, dtype, parked=40)
     full = dataclasses.replace(spec, half=False)
@@ -77,16 +88,21 @@ def test_rebuild_is_jaxmd_slot_for_slot(periodic, grouped, x64):
     theirs = _jaxmd_update(full, nbrs, moved)
     assert int(ours.error.code) == int(theirs.error.code) == 0
     assert ours.idx.shape == theirs.idx.shape
-    np.testing.assert_array_equal(np.asarray(ours.idx), np.asarray(theirs.idx))
+    assert _rows(ours.idx) == _rows(theirs.idx)
     assert (np.asarray(ours.idx) < 1200).sum() > 5 * 1200  # the rows are not empty
-    # the half list: allocated from the same positions, rebuilt at the moved ones
+    if periodic:  # pairs across the x seam (the wrapped column) are among them
+        x = np.asarray(moved)[:, 0] % spec.period
+        seam = [(i, j) for i, r in enumerate(_rows(ours.idx)) for j in r if abs(x[i] - x[j]) > 0.5 * spec.period]
+        assert len(seam) > 100
+    # the half list: allocated from the same positions (jax-md's rows filtered, slot for slot),
+    # rebuilt at the moved ones (the same sets)
     half = spec.allocator()(q)
     assert half.idx.shape[1] == max(int(np.ceil(HALF_SHARE * nbrs.idx.shape[1])),
                                     int(np.max(np.sum(_owned_rows(np.asarray(nbrs.idx), 999) < 1200, 1))))
     np.testing.assert_array_equal(np.asarray(half.idx), _owned_rows(np.asarray(nbrs.idx), half.idx.shape[1]))
     got = update(moved, half)
     assert int(got.error.code) == 0
-    np.testing.assert_array_equal(np.asarray(got.idx), _owned_rows(np.asarray(theirs.idx), half.idx.shape[1]))
+    assert _rows(got.idx) == _rows(_owned_rows(np.asarray(theirs.idx), half.idx.shape[1]))
     # each pair of the full rows sits in exactly one half row
     n_half, n_full = (np.asarray(got.idx) < 1200).sum(), (np.asarray(theirs.idx) < 1200).sum()
     assert 2 * n_half == n_full
@@ -107,8 +123,38 @@ def test_overflow_bits_are_jaxmds(which):
     theirs = _jaxmd_update(spec, small, moved)
     assert int(ours.error.code) == int(theirs.error.code) != 0
     assert bool(ours.did_buffer_overflow)
-    if which == "row":  # a full row keeps its first K candidates, as jax-md's
-        np.testing.assert_array_equal(np.asarray(ours.idx), np.asarray(theirs.idx))
+    if which == "row":  # a full row keeps K of its partners
+        complete = _rows(jax.jit(lambda p, nb: nb.update(p))(moved, nbrs).idx)
+        got = _rows(ours.idx)
+        assert all(set(g) <= set(c) and len(g) == min(k, len(c)) for g, c in zip(got, complete))
+
+
+def test_a_column_past_its_run_capacity_flags_the_cell_list():
+    """Every cell within its capacity C, but three cells along x together past floor(1.5 C): the
+    column cannot be read whole, so the rebuild sets jax-md's cell-list bit (the driver then grows
+    C); with C one larger the same column fits and the rows are jax-md's."""
+    spec = NeighbourSpec(lo=(0.0, 0.0, 0.0), hi=(0.06, 0.06, 0.06), cutoff=0.0048, skin=0.0012, half=False)
+    rng = np.random.default_rng(3)
+    g = (np.arange(10) + 0.5) * 0.006
+    lattice = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    d = np.abs(lattice - 0.027)
+    lattice = lattice[~((d[:, 0] < 0.007) & (d[:, 1] < 0.001) & (d[:, 2] < 0.001))]  # cells (3..5, 4, 4) cleared
+    column = np.concatenate([np.array([x, 0.027, 0.027]) + (rng.random((4, 3)) - 0.5) * 0.004
+                             for x in (0.021, 0.027, 0.033)])  # 4 spheres in each of 3 cells along x
+    pos = jnp.asarray(np.concatenate([column, lattice]))
+    moved = pos + 0.7 * spec.skin  # past skin / 2: the update rebuilds, every sphere in its cell
+    nbrs = spec.allocator()(pos)
+    update = jax.jit(lambda p, nb: nb.update(p))
+    fits = update(moved, nbrs.set(cell_list_capacity=8))  # floor(1.5 x 8) = 12 = the column
+    assert int(fits.error.code) == 0
+    np.testing.assert_array_equal(np.asarray(fits.reference_position), np.asarray(moved))
+    assert _rows(fits.idx) == _rows(_jaxmd_update(spec, nbrs, moved).idx)
+    small = update(moved, nbrs.set(cell_list_capacity=7))  # every cell fits, the column does not
+    assert int(small.error.code) & int(partition.PEC.CELL_LIST_OVERFLOW) and bool(small.did_buffer_overflow)
+    # the allocation sizes C for its positions' columns with jax-md's margin (its own 1.5 x 4 = 6
+    # would not hold 12): 1.5 x 8
+    assert column_capacity(spec, pos) == 8 and sized_cell_capacity(spec, pos) == nbrs.cell_list_capacity == 12
+    assert int(update(moved, nbrs).error.code) == 0
 
 
 @pytest.mark.parametrize("which", ["cell", "row"])
@@ -131,7 +177,7 @@ def test_half_list_overflow_sets_the_bits(which):
     got = update(moved, small)
     assert int(got.error.code) & bit and bool(got.did_buffer_overflow)
     if which == "row":
-        np.testing.assert_array_equal(np.asarray(got.idx), np.asarray(wide.idx)[:, :k])
+        assert all(set(g) <= set(w) and len(g) == min(k, len(w)) for g, w in zip(_rows(got.idx), _rows(wide.idx)))
 
 
 def test_parked_slots_do_not_trigger_and_new_ones_do():
