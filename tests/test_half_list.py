@@ -1,7 +1,8 @@
 """Half neighbour lists (``NeighbourSpec.half``, the engine's default) change no physics.
 
 Issue 13's rule: forces, torques and histories with the half list and with jax-md's full rows
-agree to 1e-9 relative in float64 on a random polydisperse packing. The case: 800 overlapping,
+agree to 1e-9 relative in float64 on a random polydisperse packing; so do the engine's rebuild
+and jax-md's own update on full rows. The case: 800 overlapping,
 moving and spinning spheres of two materials in a turning drum with an end cap, a skin so small
 that the list is rebuilt (and the history remapped) several times in the 60 steps compared.
 """
@@ -18,6 +19,7 @@ from jaxdem import engine
 from jaxdem.geometry import CylinderInside, Plane
 from jaxdem.geometry.walls import RigidMotion, Wall
 from jaxdem.neighbours import HALF_SHARE, owns
+from jaxdem.pytree import replace
 
 F64 = jnp.float64
 N = 800
@@ -88,4 +90,38 @@ def test_forces_and_histories_agree_to_1e_9(runs):
         (ta, rest_a), (tb, rest_b) = _pair_table(a, key), _pair_table(b, key)
         assert rest_a == rest_b == 0.0  # nothing outside the owner slots (the full list's mirrors)
         np.testing.assert_allclose(ta, tb, rtol=0, atol=1e-9 * max(np.abs(tb).max(), 1e-300), err_msg="pair " + key)
+    np.testing.assert_allclose(np.asarray(a.particles.pos), np.asarray(b.particles.pos), rtol=0, atol=1e-12)
+
+
+def test_column_rebuild_changes_no_physics_against_jaxmds_own_update():
+    """The engine's rebuild (``neighbours.rebuild_dense``: jax-md's partners, read from columns of
+    three cells, in another order within a row) against jax-md's own update (its rebuild, its
+    order), full rows of the same case, 60 steps with rebuilds and remaps: forces, torques, wall
+    loads and both histories agree to 1e-9 relative (float64), positions to 1e-12 m."""
+    out = []
+    for own in (False, True):
+        system, state = _case(False)
+        if own:
+            jm = system.neighbour.make().allocate(state.nbrs.reference_position)
+            state = replace(state, nbrs=state.nbrs.set(update_fn=jm.update_fn))
+        ref, rebuilds = np.asarray(state.nbrs.reference_position), 0
+        for _ in range(6):
+            state, _ = jaxdem.run(system, state, 10, segment=10)
+            now = np.asarray(state.nbrs.reference_position)
+            rebuilds += int(np.any(now != ref))
+            ref = now
+        out.append((state, rebuilds))
+    (a, rb_a), (b, rb_b) = out
+    assert rb_a == rb_b >= 3
+    rows = lambda s: [tuple(sorted(int(j) for j in r if j < N)) for r in np.asarray(s.nbrs.idx)]
+    assert rows(a) == rows(b) and not np.array_equal(np.asarray(a.nbrs.idx), np.asarray(b.nbrs.idx))
+    assert int(a.n_contacts) == int(b.n_contacts) > 500
+    for name in ("force", "torque", "wall_force"):
+        x, y = np.asarray(getattr(a, name)), np.asarray(getattr(b, name))
+        np.testing.assert_allclose(x, y, rtol=0, atol=1e-9 * np.abs(y).max(), err_msg=name)
+    for key in ("shear", "touching", "impact_speed", "max_overlap"):
+        (ta, _), (tb, _) = _pair_table(a, key), _pair_table(b, key)
+        np.testing.assert_allclose(ta, tb, rtol=0, atol=1e-9 * max(np.abs(tb).max(), 1e-300), err_msg="pair " + key)
+        x, y = np.asarray(getattr(a.wall_hist, key)), np.asarray(getattr(b.wall_hist, key))
+        np.testing.assert_allclose(x, y, rtol=0, atol=1e-9 * max(np.abs(y).max(), 1e-300), err_msg="wall " + key)
     np.testing.assert_allclose(np.asarray(a.particles.pos), np.asarray(b.particles.pos), rtol=0, atol=1e-12)
