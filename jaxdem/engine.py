@@ -339,14 +339,15 @@ _cell_occupancy_jit = jax.jit(cell_occupancy, static_argnums=0)
 
 
 def reallocate(system: System, state: State, extra_capacity: int = 0, grow_only: bool = False,
-               min_width: int = 0, keep_cells: bool = False) -> State:
+               min_width: int = 0, keep_cells: bool = False, min_cell_capacity: int = 0) -> State:
     """A new neighbour list for ``state`` sized from its positions (+ ``extra_capacity``, at
     least ``min_width`` wide), with the pair history moved onto it. ``grow_only``: neither the
     list width nor the cell capacity falls below the current list's (an overflow of one must not
     shrink the other: sized afresh from a loose moment, the other would overflow again later,
-    each time a recompilation); ``keep_cells``: the cell capacity alone does not fall."""
+    each time a recompilation); ``keep_cells``: the cell capacity alone does not fall;
+    ``min_cell_capacity``: the cell capacity at least this."""
     p = state.particles
-    cells = int(state.nbrs.cell_list_capacity or 0) if (grow_only or keep_cells) else 0
+    cells = max(int(state.nbrs.cell_list_capacity or 0) if (grow_only or keep_cells) else 0, int(min_cell_capacity))
     width = max(int(state.nbrs.idx.shape[1]), min_width) if grow_only else min_width
     nbrs = system.allocate(search_positions(p.pos, p.active, system.lo, system.park), extra_capacity=extra_capacity,
                            min_width=width, min_cell_capacity=cells)
@@ -378,12 +379,15 @@ def overflow_kind(nbrs) -> str:
 def grow_neighbours(system: System, state: State, kind: str, extra_capacity: int) -> State:
     """``state`` with room for what overflowed (``kind``, ``overflow_kind``). A cell-only
     overflow (a cell or a column of three, ``neighbours.rebuild_dense``) raises the cell capacity
-    (to the fresh sizing from the current positions, at least a quarter more, at least one more) and keeps the list, its width and its history as they
-    are: the list's rows did not overflow, and a wider list costs every step of the pair stage.
-    A row overflow reallocates (``reallocate(grow_only=True)``), one slot wider at least."""
+    (to the fresh sizing from the current positions, at least a quarter more, at least one more)
+    and keeps the list, its width and its history as they are: the list's rows did not overflow,
+    and a wider list costs every step of the pair stage. A row overflow reallocates
+    (``reallocate(grow_only=True)``), one slot wider at least, its cells grown the same way when
+    they overflowed too."""
     nbrs = state.nbrs
     cap, width = int(nbrs.cell_list_capacity or 0), int(nbrs.idx.shape[1])
-    if kind == "cell" and cap:
+    cells = 0
+    if "cell" in kind and cap:
         p = state.particles
         # the allocator's own cell sizing (occupancy x multiplier, and at least the columns' sizing,
         # + a quarter of the extra), without building a list
@@ -391,8 +395,12 @@ def grow_neighbours(system: System, state: State, kind: str, extra_capacity: int
         occ = int(_cell_occupancy_jit(spec, p.pos, p.active, system.lo, system.park))
         columns = sized_cell_capacity(spec, search_positions(p.pos, p.active, system.lo, system.park))
         fresh = max(int(occ * spec.capacity_multiplier), columns) + int(extra_capacity) // 4
-        return replace(state, nbrs=nbrs.set(cell_list_capacity=max(fresh, -(-5 * cap // 4), cap + 1)))
-    return reallocate(system, state, extra_capacity=extra_capacity, grow_only=True, min_width=width + 1)
+        cells = max(fresh, -(-5 * cap // 4), cap + 1)
+        if kind == "cell":
+            return replace(state, nbrs=nbrs.set(cell_list_capacity=cells))
+    # a row overflow (with or without the cells'): the list sized afresh, its cells grown as above
+    return reallocate(system, state, extra_capacity=extra_capacity, grow_only=True, min_width=width + 1,
+                      min_cell_capacity=cells)
 
 
 SHRINK_BELOW = 0.6  # run(shrink_below=...): a list whose fullest row holds less than this share of its width is sized afresh

@@ -249,17 +249,20 @@ def _loose_and_cluster():
 
 
 def test_overflow_kind_names_the_buffer_that_overflowed():
+    """Lists allocated for the loose lattice, then updated at the cluster (16 spheres in one cell,
+    15 partners each): a list wide enough but with 8 cell slots overflows its cells, one with
+    room in its cells but sized for the loose rows overflows its rows, one with neither both."""
     from jaxdem.engine import overflow_kind
     p, mats, pos = _loose_and_cluster()
     system, state = jaxdem.build(p, mats, DT, gravity=(0, 0, 0), skin=0.5 * R)
     q = jnp.asarray(np.asarray(p.pos))
-    wide_rows = system.allocate(q, min_width=40)
+    few_cells = lambda nb: nb.set(cell_list_capacity=8)
+    wide_rows = few_cells(system.allocate(q, min_width=40))
     big_cells = system.allocate(q, min_cell_capacity=20)
-    assert system.allocate(q).cell_list_capacity < 16
-    assert wide_rows.idx.shape[1] >= 40 and big_cells.cell_list_capacity >= 20
+    assert wide_rows.idx.shape[1] >= 40 and big_cells.cell_list_capacity >= 20 and big_cells.idx.shape[1] < 15
     assert overflow_kind(wide_rows.update(jnp.asarray(pos))) == "cell"
     assert overflow_kind(big_cells.update(jnp.asarray(pos))) == "row"
-    assert overflow_kind(system.allocate(q).update(jnp.asarray(pos))) == "row+cell"
+    assert overflow_kind(few_cells(system.allocate(q)).update(jnp.asarray(pos))) == "row+cell"
     assert overflow_kind(system.allocate(jnp.asarray(pos)).update(jnp.asarray(pos))) == ""
 
 
