@@ -219,17 +219,18 @@ def row_prefix_counts(mask, inclusive: bool = False):
     return jnp.matmul(mask.astype(jnp.float32), tri, precision=lax.Precision.HIGHEST).astype(jnp.int32)
 
 
-#: the rebuild reads each neighbour column (three cells along x) as one range of the cell-sorted
-#: order, padded to ``run_capacity(C)`` = floor(RUN_FACTOR C) spheres (C: the cell capacity). Why
-#: 1.5: the fullest column of the loaded device slice held 16 spheres where its fullest cell held
-#: 9 and C was 12 (the turning 5 000-sphere drum: 12, 8 and 12); a column past it flags the cell
-#: list's overflow and the driver grows C
-RUN_FACTOR = 1.5
-
-
 def run_capacity(cell_capacity: int) -> int:
-    """Spheres per neighbour column the rebuild reads, floor(``RUN_FACTOR`` x cell capacity)."""
+    """Spheres per neighbour column the rebuild reads: floor(1.5 C) for cell capacity C. Why 1.5:
+    the fullest column of the loaded device slice held 16 spheres where its fullest cell held 9 and
+    C was 12 (the turning 5 000-sphere drum: 12, 8 and 12); a column past it flags the cell list's
+    overflow and the driver grows C."""
     return int(cell_capacity) * 3 // 2
+
+
+def _cells_for_column(spheres):
+    """The smallest cell capacity whose ``run_capacity`` holds a column of ``spheres`` (an int or
+    an int array, traced or not): ceil(2 spheres / 3), the inverse of floor(1.5 C)."""
+    return -(-2 * spheres // 3)
 
 
 def column_capacity(spec: NeighbourSpec, position) -> int:
@@ -239,7 +240,7 @@ def column_capacity(spec: NeighbourSpec, position) -> int:
     nx, ny, nz = (int(v) for v in np.asarray(per_side).reshape(-1))
     occ = np.asarray(_occupancy(spec, _cells(spec, jnp.asarray(position))[1])).reshape(nz, ny, nx)
     column = occ + np.roll(occ, 1, axis=2) + np.roll(occ, -1, axis=2)
-    return -(-2 * int(column.max(initial=0)) // 3)
+    return int(_cells_for_column(int(column.max(initial=0))))
 
 
 def sized_cell_capacity(spec: NeighbourSpec, position) -> int:
@@ -339,8 +340,7 @@ def rebuild_dense(spec: NeighbourSpec, position, cell_capacity: int, width: int,
     sorted_idx = sorted_idx.reshape(nr, width + 1)[:, :width]
     want = jnp.arange(width, dtype=jnp.int32)[None, :]
     idx = jnp.where(want < total[:, None], order[jnp.minimum(sorted_idx, n - 1)], n)
-    # the smallest C with floor(3 C / 2) >= the fullest column is ceil(2 run / 3)
-    needed = jnp.maximum(jnp.max(occupancy), -(-2 * jnp.max(run) // 3)).astype(jnp.int32)
+    needed = jnp.maximum(jnp.max(occupancy), _cells_for_column(jnp.max(run))).astype(jnp.int32)
     return idx.astype(jnp.int32), needed, jnp.max(total)
 
 
