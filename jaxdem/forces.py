@@ -279,8 +279,9 @@ WALL_LEVELS = (0.125, 0.25, 0.5, 1.0)
 
 
 def wall_forces(law, walls: tuple, p: Particles, materials, hist: ContactHistory, time, dt, frames=None,
-                levels: tuple = WALL_LEVELS):
-    """Forces (N, 3), torques (N, 3) from all walls; new history (N, W); total force on each wall (W, 3).
+                levels: tuple = WALL_LEVELS, with_frames: bool = False):
+    """Forces (N, 3), torques (N, 3) from all walls; new history (N, W); total force on each wall (W, 3);
+    with ``with_frames`` (static) a fifth output, the stage's contact frames (below).
 
     The contact law runs once over the (wall, sphere) lanes that can touch (``wall_candidates``,
     from every wall's signed distance to every sphere), stacked over the walls, so it is compiled
@@ -299,10 +300,20 @@ def wall_forces(law, walls: tuple, p: Particles, materials, hist: ContactHistory
     meets each wall once, so the per-wall forces are scattered into (W, N) without sums and added
     in wall order, as a loop over the walls would. Under ``jvp`` and ``grad`` the frames' and the
     law's tangents are carried on the buffer's lanes only (a drum of 1 000 spheres has ~300 of its
-    3 000 lanes within reach): the distances that choose the lanes carry none."""
+    3 000 lanes within reach): the distances that choose the lanes carry none.
+
+    Contact frames (``with_frames``): ``(d, n, v_w)`` of shapes (W, N), (W, N, 3), (W, N, 3), each
+    wall's frame (as ``wall_frames``) on the candidate lanes, where the law ran; elsewhere the
+    signed distance (without tangents) and a zero normal and velocity. Exact, to the round-off of
+    the buffer's fusion, wherever a sphere is within reach of a wall, which holds every lane where
+    a contact quantity is not zero. Why: a device's scraper wear needs the scrapers' frames where
+    spheres touch them, and all W N frames (the helical scrapers' SDF and its gradient) cost the
+    loaded slice twice the distances and the buffer's frames together."""
     if not walls:
         z = jnp.zeros_like(p.pos)
-        return z, z, hist, jnp.zeros((0, 3), p.pos.dtype)
+        out = (z, z, hist, jnp.zeros((0, 3), p.pos.dtype))
+        return out + ((jnp.zeros((0,) + z.shape[:1], z.dtype), jnp.zeros((0,) + z.shape, z.dtype),
+                       jnp.zeros((0,) + z.shape, z.dtype)),) if with_frames else out
     E, nu = materials.youngs, materials.poisson
     if frames is None:
         dist = jnp.stack([jax.vmap(lambda x, w=wall: w.distance(x, time))(jax.lax.stop_gradient(p.pos))
@@ -344,12 +355,20 @@ def wall_forces(law, walls: tuple, p: Particles, materials, hist: ContactHistory
             force, torque = force + f[w], torque + t[w]
         return force, torque, new_hist, -jnp.sum(f, axis=1)
 
+    def frames_of(d, nl, vw):
+        """The contact frames from (W N, ...) lane values that hold on the candidates."""
+        ok = cand.reshape(-1)
+        d = jnp.where(ok, d, jax.lax.stop_gradient(dist).reshape(-1)).reshape(nw, ns)
+        return (d,) + tuple(jnp.where(ok[:, None], a, 0.0).reshape(nw, ns, 3) for a in (nl, vw))
+
     def full(_):
         every = wall_frames(walls, p.pos, time) if frames is None else frames
-        out = law_on(jnp.arange(nw * ns), tuple(flat(a) for a in every))
+        every = tuple(flat(a) for a in every)
+        out = law_on(jnp.arange(nw * ns), every)
         ok = cand.reshape(-1)
         mask = lambda a: jnp.where(ok.reshape((-1,) + (1,) * (a.ndim - 1)), a, 0.0)
-        return assemble(mask(out.force), mask(out.torque[:, 0, :]), jax.tree_util.tree_map(mask, out.history))
+        stage = assemble(mask(out.force), mask(out.torque[:, 0, :]), jax.tree_util.tree_map(mask, out.history))
+        return stage + (frames_of(*every),) if with_frames else stage
 
     def compact(cap):
         def branch(_):
@@ -365,7 +384,8 @@ def wall_forces(law, walls: tuple, p: Particles, materials, hist: ContactHistory
             dest = jnp.where(ok, lanes, nw * ns + jnp.arange(cap))
             put = lambda a: jnp.zeros((nw * ns,) + a.shape[1:], a.dtype).at[dest].set(
                 a, mode="drop", unique_indices=True, indices_are_sorted=True)
-            return assemble(put(out.force), put(out.torque[:, 0, :]), jax.tree_util.tree_map(put, out.history))
+            stage = assemble(put(out.force), put(out.torque[:, 0, :]), jax.tree_util.tree_map(put, out.history))
+            return stage + (frames_of(*(put(a) for a in lane_frame)),) if with_frames else stage
         return branch
 
     caps = [] if nw * ns <= _WALL_SMALL else sorted({max(1, int(f * ns)) for f in levels if int(f * ns) < nw * ns})

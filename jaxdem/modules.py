@@ -45,7 +45,6 @@ import jax.numpy as jnp
 
 from .engine import State, System, contact_forces, drift as engine_drift, error_bits, half_kick, update_neighbours
 from .errors import ConfigError
-from .forces import wall_frames
 from .pytree import pytree_dataclass, replace, static_field
 
 
@@ -67,9 +66,10 @@ class Context:
     system: System
     state: State
     advance: bool = static_field(default=True)
-    # the walls' contact frames of this step's contact stage ((W, N), (W, N, 3), (W, N, 3);
-    # ``forces.wall_frames``) in ``after``, whose positions and time are the contact stage's; None
-    # elsewhere (a phase that needs them then computes them)
+    # the walls' contact frames of this step's contact stage ((W, N), (W, N, 3), (W, N, 3); exact
+    # on the lanes within reach of a wall, ``forces.wall_forces(with_frames=True)``) in ``after``,
+    # whose positions and time are the contact stage's; None elsewhere (a phase that needs them
+    # then computes them)
     wall_frames: tuple | None = None
 
     @property
@@ -234,7 +234,8 @@ def after(system: System, state: State, advance: bool = True, wall_frames=None) 
     """Phase 6 on a state: every module's ``after`` in order, flags OR-ed into the error bits
     (the first error keeps its step and particle). ``advance`` False (static) registers a state
     without a step behind it (``ctx.advance``: nothing that integrates over time may advance).
-    ``wall_frames``: the walls' frames at the state's positions and time (``Context``)."""
+    ``wall_frames``: the walls' frames at the state's positions and time, exact at least on the
+    lanes within reach of each wall (``Context``)."""
     st = _stack(system)
     states = list(state.extra or ())
     p = state.particles
@@ -267,10 +268,10 @@ def step(system: System, state: State) -> State:
     nbrs, pair_hist = update_neighbours(system, state, p)
     state = replace(state, nbrs=nbrs, pair_hist=pair_hist)
     state = replace(state, exclude=exclusions(system, state, Context(system=system, state=state)))
-    # once for the contact stage and for ``after``: the kick moves no sphere (members are placed
-    # again from bodies the kick did not move) and the time is this step's
-    frames = wall_frames(system.walls, p.pos, state.time) if system.walls else None
-    force, torque, pair_hist, wall_hist, wall_force, n_contacts = contact_forces(system, state, p, nbrs, frames)
+    # the wall stage's contact frames serve ``after`` too: the kick moves no sphere (members are
+    # placed again from bodies the kick did not move) and the time is this step's
+    force, torque, pair_hist, wall_hist, wall_force, n_contacts, frames = contact_forces(system, state, p, nbrs,
+                                                                                         with_frames=True)
     force, torque, states = loads(system, state, p, force, torque, Context(system=system, state=state))
     state = replace(state, extra=states)
     p = half_kick(p, force, torque, dt)

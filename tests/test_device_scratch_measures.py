@@ -147,6 +147,47 @@ def test_blade_abrasion_is_hertz_force_times_slip_against_the_moving_blade_and_p
     np.testing.assert_allclose(np.asarray(dmg.pinch_abrasion), np.asarray(q1) * dt, rtol=1e-12, atol=1e-18)
 
 
+def test_blade_power_from_the_wall_stage_frames_is_the_power_from_every_frame():
+    """The composed step hands the scraper wear the wall stage's frames, exact on the lanes within
+    reach only (``forces.wall_forces(with_frames=True)``). On 1 200 spheres, a third pressed into the
+    turning blade plane, a third into the screen, a third free, with the stage on a compacted lane
+    buffer, exactly full, and on all lanes: those frames equal ``wall_frames`` on the candidate
+    lanes and give the blade and pinch powers of every sphere's own frames, to 1e-12 (float64)."""
+    from jaxdem.forces import wall_candidates, wall_forces, wall_frames
+    rng = np.random.default_rng(11)
+    n, r, h, om, rs = 1200, 1.5e-3, 0.12, 12.0, DIMS.screen_radius
+    kind = np.arange(n) % 3
+    x, y = rng.uniform(0.0, 0.1, n), rng.uniform(-0.04, 0.04, n)
+    z = np.where(kind == 0, h + r - rng.uniform(0.0, 1e-4, n), rng.uniform(-0.08, 0.08, n))
+    th = rng.uniform(-0.5, 0.5, n)
+    on_screen = (rs - r + rng.uniform(0.0, 1e-4, n))[:, None] * np.stack([np.sin(th), -np.cos(th)], 1)
+    yz = np.where((kind == 1)[:, None], on_screen, np.stack([y, z], 1))
+    pos = np.concatenate([x[:, None], yz], 1)
+    sep = make_blade(pos, 0.3 * rng.standard_normal((n, 3)), om, h)
+    dp = device_params_of(sep.system)
+    system, state = sep.system, sep.state
+    p = replace(state.particles, angvel=30.0 * jnp.asarray(rng.standard_normal((n, 3))))
+    walls_, t = system.walls, jnp.asarray(0.013, F64)
+    every = wall_frames(walls_, p.pos, t)
+    cand = np.asarray(wall_candidates(system.wall_law, p, state.wall_hist, every[0]))
+    count = int(cand.sum())
+    assert n // 2 < count < 2 * n  # the blade's and the screen's spheres
+    screen = screen_contact(dp, p)
+    want = blade_abrasion_power(dp, walls_, p, t, screen)
+    assert int(np.sum(np.asarray(want[0]) > 0)) > n // 4 and int(np.sum(np.asarray(want[1]) > 0)) > 0
+    for levels in [(2.0,), (count / n,), ()]:  # roomy, exactly full, all lanes
+        *_, frames = jax.jit(lambda p: wall_forces(system.wall_law, walls_, p, system.materials, state.wall_hist,
+                                                     t, system.dt, levels=levels, with_frames=True))(p)
+        for a, b in zip(every, frames):
+            a, b = np.asarray(a), np.asarray(b)
+            on = cand.reshape(cand.shape + (1,) * (a.ndim - 2))
+            np.testing.assert_allclose(np.where(on, b, 0.0), np.where(on, a, 0.0), rtol=0, atol=1e-12 * np.abs(a).max())
+        np.testing.assert_allclose(np.asarray(frames[0]), np.asarray(every[0]), rtol=1e-12, atol=1e-15)
+        got = blade_abrasion_power(dp, walls_, p, t, screen, frames)
+        for a, b in zip(want, got):
+            np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=0, atol=1e-12 * float(np.abs(a).max()))
+
+
 def test_device_step_integrates_the_abrasion_power():
     """A sphere sliding round the screen while pressed into it: after one device step the
     recorded abrasion is the power of the state after the step times dt (float64, 1e-12); after

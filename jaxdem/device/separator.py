@@ -417,9 +417,11 @@ def blade_abrasion_power(dp: DeviceParams, walls: tuple, p, time, screen: Screen
     steel, and v_t the tangential part of the contact point's slip v + w x ((r - delta)(-n)) - v_w,
     as ``forces.wall_forces`` takes it. Walls added in wall order. Guarded norms: finite gradients
     at v_t = 0. Without steel scrapers both are the zero powers (blade) and zero (pinch).
-    ``frames``: every wall's frame at ``p.pos`` and ``time`` (``forces.wall_frames``), as the
-    composed step's contact stage computed them (``modules.Context.wall_frames``); None computes
-    the scrapers' own. Why: the scrapers' helical SDF and its gradient cost as much as every
+    ``frames``: the walls' frames at ``p.pos`` and ``time``, exact at least on the lanes within
+    reach of each wall, as the composed step's wall stage gives them
+    (``forces.wall_forces(with_frames=True)``, ``modules.Context.wall_frames``; the powers need
+    the lanes with overlap > 0 only); None computes the scrapers' own at every sphere
+    (``forces.wall_frames``). Why: the scrapers' helical SDF and its gradient cost as much as every
     other wall's frame together (profile of the loaded slice, ``experiments.profile_step``)."""
     blades = [k for k in dp.scraper_walls if k in dp.steel_walls]
     screen_power = screen_abrasion_power(p, screen)
