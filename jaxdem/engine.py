@@ -197,15 +197,14 @@ def build(particles: Particles, materials: MaterialTable, dt: float, walls: tupl
 
 # ---------------------------------------------------------------- stages
 
-def contact_forces(system: System, state: State, p: Particles, nbrs, wall_frames=None, with_frames: bool = False):
-    """Stage 3: pair + wall contact forces and gravity on the positions/velocities in ``p``
-    (``wall_frames``: the walls' frames at ``p.pos`` and ``state.time``, ``forces.wall_frames``,
-    when the caller has them). ``with_frames`` (static): a seventh output, the wall stage's contact
-    frames (``forces.wall_forces``)."""
+def contact_forces(system: System, state: State, p: Particles, nbrs, with_frames: bool = False):
+    """Stage 3: pair + wall contact forces and gravity on the positions/velocities in ``p``.
+    ``with_frames`` (static): a seventh output, the wall stage's contact frames
+    (``forces.wall_forces``)."""
     fp, tp, pair_hist, n_contacts = pair_forces(system.pair_law, p, system.materials, nbrs.idx, state.pair_hist,
                                                 state.exclude, system.dt, period=system.neighbour.period)
     fw, tw, wall_hist, wall_force, *frames = wall_forces(system.wall_law, system.walls, p, system.materials,
-                                                         state.wall_hist, state.time, system.dt, frames=wall_frames,
+                                                         state.wall_hist, state.time, system.dt,
                                                          with_frames=with_frames)
     force = fp + fw + p.mass[:, None] * system.gravity
     force = jnp.where(p.active[:, None], force, 0.0)

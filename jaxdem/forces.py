@@ -278,7 +278,7 @@ def lane_frames(walls: tuple, pos, time, k, i):
 WALL_LEVELS = (0.125, 0.25, 0.5, 1.0)
 
 
-def wall_forces(law, walls: tuple, p: Particles, materials, hist: ContactHistory, time, dt, frames=None,
+def wall_forces(law, walls: tuple, p: Particles, materials, hist: ContactHistory, time, dt,
                 levels: tuple = WALL_LEVELS, with_frames: bool = False):
     """Forces (N, 3), torques (N, 3) from all walls; new history (N, W); total force on each wall (W, 3);
     with ``with_frames`` (static) a fifth output, the stage's contact frames (below).
@@ -291,9 +291,7 @@ def wall_forces(law, walls: tuple, p: Particles, materials, hist: ContactHistory
     member takes the largest level any member needs); more candidates than the largest level, or
     at most ``_WALL_SMALL`` lanes in all, take the evaluation over all W N lanes. Each lane's
     contact frame (distance, normal, surface velocity) comes from the wall's own shape at
-    ``p.pos`` and ``time``, on the buffer's lanes only (``lane_frames``); ``frames``: every
-    wall's frames at every sphere (``wall_frames``), computed once by a caller that needs them
-    again, as a device's scraper wear does, and gathered instead.
+    ``p.pos`` and ``time``, on the buffer's lanes only (``lane_frames``).
 
     Every branch gives the same result to round-off (the buffer's frames are the same formulas in
     another XLA fusion; 1e-12 relative in float64, tested) and the same contacts: each sphere
@@ -315,11 +313,8 @@ def wall_forces(law, walls: tuple, p: Particles, materials, hist: ContactHistory
         return out + ((jnp.zeros((0,) + z.shape[:1], z.dtype), jnp.zeros((0,) + z.shape, z.dtype),
                        jnp.zeros((0,) + z.shape, z.dtype)),) if with_frames else out
     E, nu = materials.youngs, materials.poisson
-    if frames is None:
-        dist = jnp.stack([jax.vmap(lambda x, w=wall: w.distance(x, time))(jax.lax.stop_gradient(p.pos))
-                          for wall in walls])
-    else:
-        dist = frames[0]
+    dist = jnp.stack([jax.vmap(lambda x, w=wall: w.distance(x, time))(jax.lax.stop_gradient(p.pos))
+                      for wall in walls])
     nw, ns = dist.shape
     cand = wall_candidates(law, p, hist, jax.lax.stop_gradient(dist))              # (W, N)
     w_wall = jnp.stack([wall.motion.omega * wall.motion.axis for wall in walls])   # (W, 3)
@@ -362,8 +357,7 @@ def wall_forces(law, walls: tuple, p: Particles, materials, hist: ContactHistory
         return (d,) + tuple(jnp.where(ok[:, None], a, 0.0).reshape(nw, ns, 3) for a in (nl, vw))
 
     def full(_):
-        every = wall_frames(walls, p.pos, time) if frames is None else frames
-        every = tuple(flat(a) for a in every)
+        every = tuple(flat(a) for a in wall_frames(walls, p.pos, time))
         out = law_on(jnp.arange(nw * ns), every)
         ok = cand.reshape(-1)
         mask = lambda a: jnp.where(ok.reshape((-1,) + (1,) * (a.ndim - 1)), a, 0.0)
@@ -374,10 +368,7 @@ def wall_forces(law, walls: tuple, p: Particles, materials, hist: ContactHistory
         def branch(_):
             lanes = compact_slots(blocked, cap)
             ok = jnp.arange(cap) < count
-            if frames is None:
-                lane_frame = lane_frames(walls, p.pos, time, lanes // ns, lanes % ns)
-            else:
-                lane_frame = tuple(flat(a)[lanes] for a in frames)
+            lane_frame = lane_frames(walls, p.pos, time, lanes // ns, lanes % ns)
             out = law_on(lanes, lane_frame)
             # unique, sorted destinations (the unused lanes each to their own slot past the end, dropped):
             # a scatter JAX knows to be unique differentiates as one scatter, not its id-scatter rule
